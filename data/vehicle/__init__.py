@@ -1,0 +1,1 @@
+"""Vehicle configuration files, installed as package data ``fahex_analysis.data``."""

@@ -1,0 +1,83 @@
+"""Controller parameters: gains, reference model, INDI filter, rate, model. Data, not constants."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+from fahex_analysis.errors import ConfigError
+from fahex_analysis.vehicle import ControlModel, VehicleConfig, control_model
+
+ControllerKind = Literal["geo", "indi"]
+CONTROLLER_KINDS: tuple[ControllerKind, ...] = ("geo", "indi")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Error-controller gains, identical for both controllers (spec control.md §3)."""
+
+    k_p: float = 16.0  # 1/s²
+    k_v: float = 8.0  # 1/s
+    k_q: float = 144.0  # 1/s²
+    k_w: float = 24.0  # 1/s
+
+
+@dataclass(frozen=True)
+class ReferenceParams:
+    """Reference-model parameters (spec control.md §2)."""
+
+    w_p: float = 2.0  # rad/s
+    zeta_p: float = 1.0
+    v_max: float = 1.0  # m/s
+    a_max: float = 3.0  # m/s²
+    w_q: float = 12.0  # rad/s
+    zeta_q: float = 1.0
+    rate_max: float = 3.0  # rad/s
+    accel_max: float = 40.0  # rad/s²
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """INDI's second-order low-pass H(s) = ω_c² / (s² + 2ζ_c ω_c s + ω_c²)."""
+
+    w_c: float = 100.0  # rad/s
+    zeta_c: float = 1.0
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Everything a controller needs besides its inputs and state."""
+
+    kind: ControllerKind
+    model: ControlModel
+    rate_hz: float = 500.0
+    gains: Gains = field(default_factory=Gains)
+    reference: ReferenceParams = field(default_factory=ReferenceParams)
+    filter: FilterParams = field(default_factory=FilterParams)
+    apply_injected_noise: bool = True  # replay can recompute the command without the noise
+
+    def __post_init__(self) -> None:
+        if self.kind not in CONTROLLER_KINDS:
+            raise ConfigError(f"unknown controller '{self.kind}'; expected one of geo, indi")
+        if not self.rate_hz > 0:
+            raise ConfigError(f"controller rate must be positive, got {self.rate_hz} Hz")
+
+    @property
+    def dt(self) -> float:
+        """Controller sample time [s]."""
+        return 1.0 / self.rate_hz
+
+    def with_overrides(self, **changes: object) -> ControllerParams:
+        """A copy with some fields replaced (counterfactual replay)."""
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+def default_params(
+    kind: ControllerKind,
+    config: VehicleConfig,
+    *,
+    rate_hz: float = 500.0,
+    cf_scale: float = 1.0,
+) -> ControllerParams:
+    """Default parameters of ``kind`` for a vehicle config, model c_f scaled by ``cf_scale``."""
+    return ControllerParams(kind=kind, model=control_model(config, cf_scale), rate_hz=rate_hz)

@@ -1,0 +1,321 @@
+"""The one mapping between tidy-table columns and ROS message fields, both directions.
+
+Messages are handled as *field columns*: a mapping from dotted field path (``pose.position.x``, the
+names of ``cdr.FixedLayout`` dtypes) to an array with one entry per message. The bulk CDR decoder
+yields that directly, and per-message decoders flatten into the same shape, so every reader and
+the writer share these conversions.
+
+Conventions (``spec/platform.md``): quaternions scalar first in tables; Odometry twist is in the
+child (body) frame while the ``state`` table's vx, vy, vz are world frame, so linear velocity is
+rotated with the message's own orientation; angular rates are body rates in both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+from scipy.spatial.transform import Rotation
+
+from fahex_analysis.flightlog import TABLE_COLUMNS
+
+FieldColumns = Mapping[str, npt.NDArray[np.generic]]
+
+N_ROTORS = 6
+
+
+def rpm_from_rad_s(speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
+    """Rotor speed rad/s -> rpm as the EscTelemetry message stores it (float32)."""
+    return (np.asarray(speed, dtype=np.float64) * 60.0 / (2.0 * np.pi)).astype(np.float32)
+
+
+def rad_s_from_rpm(rpm: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """rpm (any float type) -> rad/s as float64."""
+    return np.asarray(rpm, dtype=np.float64) * (2.0 * np.pi) / 60.0
+
+# Header frame ids the lab's recorder and the simulator write (child frame for Odometry).
+FRAME_IDS: dict[str, dict[str, str]] = {
+    "pose": {"header.frame_id": "world"},
+    "imu": {"header.frame_id": "fahex/imu"},
+    "esc": {"header.frame_id": "fahex/base_link"},
+    "state": {"header.frame_id": "world", "child_frame_id": "fahex/base_link"},
+    "setpoint": {"header.frame_id": "world"},
+    "controller": {"header.frame_id": "fahex/base_link"},
+    "events": {"header.frame_id": ""},
+    "sim_state": {"header.frame_id": "world", "child_frame_id": "fahex/base_link"},
+    "sim_wrench": {"header.frame_id": "fahex/base_link"},
+}
+
+_XYZ = ("x", "y", "z")
+_WXYZ = ("w", "x", "y", "z")
+# ControllerState vector fields -> table column names, in field order.
+_CONTROLLER_VECTORS: tuple[tuple[str, list[str]], ...] = (
+    ("p_ref", [f"p_ref_{a}" for a in _XYZ]),
+    ("v_ref", [f"v_ref_{a}" for a in _XYZ]),
+    ("a_ref", [f"a_ref_{a}" for a in _XYZ]),
+    ("q_ref", [f"q_ref_{a}" for a in _WXYZ]),
+    ("w_ref", [f"w_ref_{a}" for a in _XYZ]),
+    ("dw_ref", [f"dw_ref_{a}" for a in _XYZ]),
+    ("nu", [f"nu_{i}" for i in range(1, 7)]),
+    ("u", [f"u_{i}" for i in range(1, 7)]),
+    ("w_cmd", [f"w_cmd_{i}" for i in range(1, 7)]),
+    ("injected_noise", [f"noise_{i}" for i in range(1, 7)]),
+    ("y_dot0", [f"y_dot0_{i}" for i in range(1, 7)]),
+    ("u0", [f"u0_{i}" for i in range(1, 7)]),
+)
+
+
+def table_columns_ns(name: str) -> list[str]:
+    """Columns of table ``name`` as readers return it: ``t_ns`` (int64 ns) in place of ``t``."""
+    return ["t_ns", *TABLE_COLUMNS[name][1:]]
+
+
+def empty_table_ns(name: str) -> pd.DataFrame:
+    """An empty reader-side table: ``t_ns`` int64, the other columns float64."""
+    data: dict[str, pd.Series] = {"t_ns": pd.Series(dtype="int64")}
+    for col in TABLE_COLUMNS[name][1:]:
+        data[col] = pd.Series(dtype="float64")
+    return pd.DataFrame(data)
+
+
+# --------------------------------------------------------------------------------------------
+# Messages -> tables
+
+
+def stamps_ns(fields: FieldColumns) -> npt.NDArray[np.int64]:
+    """Header stamps in int64 nanoseconds."""
+    sec = np.asarray(fields["header.stamp.sec"], dtype=np.int64)
+    nsec = np.asarray(fields["header.stamp.nanosec"], dtype=np.int64)
+    return sec * 1_000_000_000 + nsec
+
+
+def _f64(fields: FieldColumns, path: str) -> npt.NDArray[np.float64]:
+    return np.asarray(fields[path], dtype=np.float64)
+
+
+def _quat_wxyz(fields: FieldColumns, prefix: str) -> dict[str, npt.NDArray[np.float64]]:
+    return {f"q{a}": _f64(fields, f"{prefix}.{a}") for a in _WXYZ}
+
+
+def _vec(fields: FieldColumns, prefix: str, names: tuple[str, ...]) -> dict[str, npt.NDArray[np.float64]]:
+    return {n: _f64(fields, f"{prefix}.{a}") for n, a in zip(names, _XYZ, strict=True)}
+
+
+def _rotations(q: Mapping[str, npt.NDArray[np.float64]]) -> tuple[Rotation, npt.NDArray[np.bool_]]:
+    """Rotations from scalar-first columns; rows with a zero/non-finite quaternion become identity."""
+    xyzw = np.column_stack([q["qx"], q["qy"], q["qz"], q["qw"]])
+    norm = np.linalg.norm(xyzw, axis=1) if len(xyzw) else np.zeros(0)
+    valid = np.isfinite(norm) & (norm > 0)
+    xyzw[~valid] = (0.0, 0.0, 0.0, 1.0)
+    return Rotation.from_quat(xyzw.reshape(-1, 4)), valid
+
+
+def _rotate(q: Mapping[str, npt.NDArray[np.float64]], v: npt.NDArray[np.float64], inverse: bool) -> npt.NDArray[np.float64]:
+    """Apply R(q) (body -> world) or its inverse to rows of ``v``; NaN where q is invalid."""
+    if len(v) == 0:
+        return v.reshape(0, 3)
+    rot, valid = _rotations(q)
+    out: npt.NDArray[np.float64] = np.asarray(rot.apply(v, inverse=inverse), dtype=np.float64)
+    out[~valid] = np.nan
+    return out.reshape(-1, 3)
+
+
+def _frame(t_ns: npt.NDArray[np.int64], cols: dict[str, npt.ArrayLike], name: str) -> pd.DataFrame:
+    data: dict[str, npt.ArrayLike] = {"t_ns": np.asarray(t_ns, dtype=np.int64)}
+    data.update(cols)
+    return pd.DataFrame(data, columns=table_columns_ns(name))
+
+
+def pose_from_pose_stamped(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+    """pose/setpoint table from geometry_msgs/PoseStamped field columns."""
+    cols: dict[str, npt.ArrayLike] = {**_vec(fields, "pose.position", _XYZ)}
+    cols.update(_quat_wxyz(fields, "pose.orientation"))
+    return _frame(t_ns, cols, name)
+
+
+def pose_from_transform_stamped(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+    """pose table from geometry_msgs/TransformStamped field columns."""
+    cols: dict[str, npt.ArrayLike] = {**_vec(fields, "transform.translation", _XYZ)}
+    cols.update(_quat_wxyz(fields, "transform.rotation"))
+    return _frame(t_ns, cols, name)
+
+
+def pose_from_odometry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+    """pose table from nav_msgs/Odometry field columns (pose part only)."""
+    cols: dict[str, npt.ArrayLike] = {**_vec(fields, "pose.pose.position", _XYZ)}
+    cols.update(_quat_wxyz(fields, "pose.pose.orientation"))
+    return _frame(t_ns, cols, name)
+
+
+def state_from_odometry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+    """state/sim_state table from nav_msgs/Odometry; twist.linear rotated body -> world."""
+    cols: dict[str, npt.ArrayLike] = {**_vec(fields, "pose.pose.position", _XYZ)}
+    q = _quat_wxyz(fields, "pose.pose.orientation")
+    v_body = np.column_stack([_f64(fields, f"twist.twist.linear.{a}") for a in _XYZ])
+    v_world = _rotate(q, v_body, inverse=False)
+    cols.update({f"v{a}": v_world[:, i] for i, a in enumerate(_XYZ)})
+    cols.update(q)
+    cols.update(_vec(fields, "twist.twist.angular", ("wx", "wy", "wz")))
+    return _frame(t_ns, cols, name)
+
+
+def imu_from_imu(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+    """imu table from sensor_msgs/Imu (specific force and body rates)."""
+    cols: dict[str, npt.ArrayLike] = {**_vec(fields, "linear_acceleration", ("ax", "ay", "az"))}
+    cols.update(_vec(fields, "angular_velocity", ("gx", "gy", "gz")))
+    return _frame(t_ns, cols, name)
+
+
+def esc_from_esc_telemetry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+    """Long-form esc table (rotor 1..6 per message) from fahex_msgs/EscTelemetry; rpm -> rad/s."""
+    n = len(t_ns)
+
+    def flat(path: str) -> npt.NDArray[np.float64]:
+        return np.asarray(fields[path], dtype=np.float64).reshape(n, N_ROTORS).ravel()
+
+    cols: dict[str, npt.ArrayLike] = {
+        "rotor": np.tile(np.arange(1, N_ROTORS + 1, dtype=np.int64), n),
+        "speed": rad_s_from_rpm(flat("rpm")),
+        "voltage": flat("voltage"),
+        "current": flat("current"),
+        "temperature": flat("temperature"),
+    }
+    return _frame(np.repeat(np.asarray(t_ns, dtype=np.int64), N_ROTORS), cols, name)
+
+
+def controller_from_controller_state(
+    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
+) -> pd.DataFrame:
+    """controller table from fahex_msgs/ControllerState (``injected_noise`` -> noise_1..6)."""
+    n = len(t_ns)
+    cols: dict[str, npt.ArrayLike] = {
+        "controller": np.asarray(fields["controller"], dtype=object).astype(str),
+        "rate_hz": _f64(fields, "rate_hz"),
+        "saturated": np.asarray(fields["saturated"], dtype=np.bool_),
+    }
+    for field, names in _CONTROLLER_VECTORS:
+        values = np.asarray(fields[field], dtype=np.float64).reshape(n, len(names))
+        cols.update({c: values[:, i] for i, c in enumerate(names)})
+    return _frame(t_ns, cols, name)
+
+
+def events_from_event(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+    """events table from fahex_msgs/Event."""
+    cols: dict[str, npt.ArrayLike] = {
+        "name": np.asarray(fields["name"], dtype=object).astype(str),
+        "detail": np.asarray(fields["detail"], dtype=object).astype(str),
+    }
+    return _frame(t_ns, cols, name)
+
+
+def wrench_from_wrench_stamped(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+    """sim_wrench table from geometry_msgs/WrenchStamped (body frame force and torque)."""
+    cols: dict[str, npt.ArrayLike] = {**_vec(fields, "wrench.force", ("fx", "fy", "fz"))}
+    cols.update(_vec(fields, "wrench.torque", ("mx", "my", "mz")))
+    return _frame(t_ns, cols, name)
+
+
+Converter = Callable[[FieldColumns, npt.NDArray[np.int64], str], pd.DataFrame]
+
+# (table, message type) -> converter: every message type each table accepts from ROS logs.
+CONVERTERS: dict[tuple[str, str], Converter] = {
+    ("pose", "geometry_msgs/msg/PoseStamped"): pose_from_pose_stamped,
+    ("pose", "geometry_msgs/msg/TransformStamped"): pose_from_transform_stamped,
+    ("pose", "nav_msgs/msg/Odometry"): pose_from_odometry,
+    ("imu", "sensor_msgs/msg/Imu"): imu_from_imu,
+    ("esc", "fahex_msgs/msg/EscTelemetry"): esc_from_esc_telemetry,
+    ("state", "nav_msgs/msg/Odometry"): state_from_odometry,
+    ("setpoint", "geometry_msgs/msg/PoseStamped"): pose_from_pose_stamped,
+    ("controller", "fahex_msgs/msg/ControllerState"): controller_from_controller_state,
+    ("events", "fahex_msgs/msg/Event"): events_from_event,
+    ("sim_state", "nav_msgs/msg/Odometry"): state_from_odometry,
+    ("sim_wrench", "geometry_msgs/msg/WrenchStamped"): wrench_from_wrench_stamped,
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Tables -> messages (the writer's direction, for the types of messages.DEFAULT_TOPICS)
+
+
+def fields_from_table(name: str, df: pd.DataFrame, stamp_ns: npt.NDArray[np.int64]) -> tuple[
+    dict[str, npt.NDArray[np.generic]], npt.NDArray[np.int64]
+]:
+    """Field columns of the messages that carry table ``name``, and their stamps (int64 ns).
+
+    ``stamp_ns`` holds one stamp per table row. The esc table (long form) becomes one message per
+    distinct stamp, rotors 1..6 in order; a missing rotor row is written as NaN.
+    """
+    f: dict[str, npt.NDArray[np.generic]] = {}
+
+    def col(c: str) -> npt.NDArray[np.float64]:
+        return df[c].to_numpy(dtype=np.float64)
+
+    def put_xyz(prefix: str, names: tuple[str, ...]) -> None:
+        for n, a in zip(names, _XYZ, strict=True):
+            f[f"{prefix}.{a}"] = col(n)
+
+    def put_quat(prefix: str) -> None:
+        for a in _WXYZ:
+            f[f"{prefix}.{a}"] = col(f"q{a}")
+
+    if name in ("pose", "setpoint"):
+        put_xyz("pose.position", _XYZ)
+        put_quat("pose.orientation")
+    elif name == "imu":
+        # ROS convention: orientation_covariance[0] = -1 says "no orientation estimate".
+        cov = np.zeros((len(df), 9))
+        cov[:, 0] = -1.0
+        f["orientation_covariance"] = cov
+        put_xyz("linear_acceleration", ("ax", "ay", "az"))
+        put_xyz("angular_velocity", ("gx", "gy", "gz"))
+    elif name in ("state", "sim_state"):
+        put_xyz("pose.pose.position", _XYZ)
+        put_quat("pose.pose.orientation")
+        q = {f"q{a}": col(f"q{a}") for a in _WXYZ}
+        v_world = np.column_stack([col(f"v{a}") for a in _XYZ])
+        v_body = _rotate(q, v_world, inverse=True)
+        for i, a in enumerate(_XYZ):
+            f[f"twist.twist.linear.{a}"] = v_body[:, i]
+        put_xyz("twist.twist.angular", ("wx", "wy", "wz"))
+    elif name == "sim_wrench":
+        put_xyz("wrench.force", ("fx", "fy", "fz"))
+        put_xyz("wrench.torque", ("mx", "my", "mz"))
+    elif name == "controller":
+        f["controller"] = df["controller"].astype(str).to_numpy(dtype=object)
+        f["rate_hz"] = col("rate_hz")
+        f["saturated"] = df["saturated"].to_numpy(dtype=np.bool_)
+        for field, names in _CONTROLLER_VECTORS:
+            f[field] = np.column_stack([col(c) for c in names])
+    elif name == "events":
+        f["name"] = df["name"].astype(str).to_numpy(dtype=object)
+        f["detail"] = df["detail"].astype(str).to_numpy(dtype=object)
+    elif name == "esc":
+        return _esc_fields(df, stamp_ns)
+    else:
+        raise KeyError(f"no message mapping for table '{name}'")
+    return f, stamp_ns
+
+
+def _esc_fields(df: pd.DataFrame, stamp_ns: npt.NDArray[np.int64]) -> tuple[
+    dict[str, npt.NDArray[np.generic]], npt.NDArray[np.int64]
+]:
+    stamps, inverse = np.unique(stamp_ns, return_inverse=True)
+    rotor = df["rotor"].to_numpy(dtype=np.int64)
+    if len(rotor) and (rotor.min() < 1 or rotor.max() > N_ROTORS):
+        raise ValueError(f"esc rotor numbers must be 1..{N_ROTORS}, got {rotor.min()}..{rotor.max()}")
+    f: dict[str, npt.NDArray[np.generic]] = {}
+    for field, column in (
+        ("rpm", "speed"),
+        ("voltage", "voltage"),
+        ("current", "current"),
+        ("temperature", "temperature"),
+    ):
+        values = np.full((len(stamps), N_ROTORS), np.nan, dtype=np.float32)
+        column_values = df[column].to_numpy(dtype=np.float64)
+        values[inverse, rotor - 1] = (
+            rpm_from_rad_s(column_values) if field == "rpm" else column_values.astype(np.float32)
+        )
+        f[field] = values
+    return f, stamps.astype(np.int64)

@@ -1,0 +1,1 @@
+"""Ingest: flight logs to tidy tables."""

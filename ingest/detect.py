@@ -1,0 +1,98 @@
+"""Recognise a flight log's format from its content (magic bytes), never from its extension."""
+
+from __future__ import annotations
+
+import struct
+from enum import StrEnum
+from pathlib import Path
+
+from fahex_analysis.errors import LogFormatError
+
+
+class LogFormat(StrEnum):
+    """The log formats ingest can read."""
+
+    MCAP = "mcap"
+    ROS1 = "ros1"  # ROS 1 bag (V2.0 record format)
+    ROS2 = "ros2"  # ROS 2 bag folder (metadata.yaml + sqlite3 or mcap storage)
+    SQLITE = "sqlite"  # a bare ROS 2 .db3 storage file
+    TLOG = "tlog"  # MAVLink telemetry log: 8-byte timestamp before every frame
+    DATAFLASH = "dataflash"  # ArduPilot DataFlash .bin
+    ULOG = "ulog"  # PX4 ULog
+
+
+ROS_FORMATS = frozenset({LogFormat.MCAP, LogFormat.ROS1, LogFormat.ROS2, LogFormat.SQLITE})
+
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_ROSBAG_MAGIC = b"#ROSBAG V2.0"
+_SQLITE_MAGIC = b"SQLite format 3\x00"
+_ULOG_MAGIC = b"ULog\x01\x12\x35"
+_DATAFLASH_MAGIC = b"\xa3\x95"
+_MAVLINK_V1 = 0xFE
+_MAVLINK_V2 = 0xFD
+_HEAD_BYTES = 512
+
+
+def _mavlink_frame_length(head: bytes, at: int) -> int | None:
+    """Length in bytes of the MAVLink frame starting at ``at``, or None when no frame starts there."""
+    if at + 3 > len(head):
+        return None
+    magic, payload = head[at], head[at + 1]
+    if magic == _MAVLINK_V1:
+        return 6 + payload + 2
+    if magic == _MAVLINK_V2:
+        signed = head[at + 2] & 0x01
+        return 10 + payload + 2 + (13 if signed else 0)
+    return None
+
+
+def _looks_like_tlog(head: bytes) -> bool:
+    """True when ``head`` is [8-byte µs stamp][MAVLink frame] and the next record agrees."""
+    first = _mavlink_frame_length(head, 8)
+    if first is None:
+        return False
+    second_stamp_at = 8 + first
+    if second_stamp_at + 9 > len(head):
+        # A single-frame file: the one frame we saw is all the evidence there is.
+        return True
+    if _mavlink_frame_length(head, second_stamp_at + 8) is None:
+        return False
+    # Consecutive recorder stamps of one log lie within a day of each other.
+    (t0,) = struct.unpack(">Q", head[:8])
+    (t1,) = struct.unpack(">Q", head[second_stamp_at : second_stamp_at + 8])
+    return abs(int(t1) - int(t0)) < 86_400_000_000
+
+
+def detect_format(path: Path | str) -> LogFormat:
+    """The format of the log at ``path`` (file or ROS 2 bag folder); LogFormatError when unknown."""
+    path = Path(path)
+    if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            return LogFormat.ROS2
+        raise LogFormatError(path, "folder is not a ROS 2 bag (no metadata.yaml inside)")
+    if not path.exists():
+        raise LogFormatError(path, "no such file")
+    try:
+        with path.open("rb") as stream:
+            head = stream.read(_HEAD_BYTES)
+    except OSError as exc:
+        raise LogFormatError(path, f"cannot be read ({exc.strerror})") from exc
+    if not head:
+        raise LogFormatError(path, "file is empty")
+    if head.startswith(_MCAP_MAGIC):
+        return LogFormat.MCAP
+    if head.startswith(_ROSBAG_MAGIC):
+        return LogFormat.ROS1
+    if head.startswith(_SQLITE_MAGIC):
+        return LogFormat.SQLITE
+    if head.startswith(_ULOG_MAGIC):
+        return LogFormat.ULOG
+    if head.startswith(_DATAFLASH_MAGIC):
+        return LogFormat.DATAFLASH
+    if _looks_like_tlog(head):
+        return LogFormat.TLOG
+    raise LogFormatError(
+        path,
+        "not a recognised flight log (expected MCAP, ROS 1 bag, ROS 2 bag, MAVLink tlog, "
+        f"DataFlash .bin or ULog; first bytes {head[:8].hex(' ')})",
+    )

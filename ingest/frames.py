@@ -1,0 +1,91 @@
+"""Frame conversions at the ingest boundary: NED/FRD (PX4, ArduPilot, MAVLink) to ENU/FLU.
+
+The project's frames (see platform.md): world ENU (x east, y north, z up), body FLU (x forward,
+y left, z up), quaternions scalar first ``(w, x, y, z)`` with ``R(q)`` mapping body to world.
+
+The one transform, written once:
+
+- world vectors  ``v_enu = T_NE v_ned`` with ``T_NE = [[0, 1, 0], [1, 0, 0], [0, 0, -1]]``
+  (swap north/east, flip down to up);
+- body vectors   ``v_flu = T_BF v_frd`` with ``T_BF = diag(1, -1, -1)`` (rotation by π about x);
+- attitudes      ``R_enu_flu = T_NE · R_ned_frd · T_BF`` (both ``T`` are their own inverse), i.e.
+  ``q_enu_flu = q_NE ⊗ q_ned_frd ⊗ q_BF`` with ``q_NE = (0, 1/√2, 1/√2, 0)``, ``q_BF = (0, 1, 0, 0)``.
+
+Check: a level vehicle whose nose points north has ``q_ned_frd = (1, 0, 0, 0)``; in ENU its nose
+points along +y, a yaw of +90°, ``q_enu_flu = (cos 45°, 0, 0, sin 45°)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial.transform import Rotation
+
+FloatArray = npt.NDArray[np.float64]
+
+T_NE: FloatArray = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+T_BF: FloatArray = np.diag([1.0, -1.0, -1.0])
+
+_R_NE = Rotation.from_matrix(T_NE)
+_R_BF = Rotation.from_matrix(T_BF)
+
+
+def enu_from_ned(v_ned: npt.ArrayLike) -> FloatArray:
+    """World vectors NED → ENU; shape (..., 3) in, same shape out."""
+    v = np.asarray(v_ned, dtype=np.float64)
+    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+
+
+def ned_from_enu(v_enu: npt.ArrayLike) -> FloatArray:
+    """World vectors ENU → NED (the same swap/flip); shape (..., 3)."""
+    return enu_from_ned(v_enu)
+
+
+def flu_from_frd(v_frd: npt.ArrayLike) -> FloatArray:
+    """Body vectors FRD → FLU (y and z negated); shape (..., 3)."""
+    v = np.asarray(v_frd, dtype=np.float64)
+    return np.stack([v[..., 0], -v[..., 1], -v[..., 2]], axis=-1)
+
+
+def frd_from_flu(v_flu: npt.ArrayLike) -> FloatArray:
+    """Body vectors FLU → FRD; shape (..., 3)."""
+    return flu_from_frd(v_flu)
+
+
+def _conjugate_frames(q_wxyz: npt.ArrayLike) -> FloatArray:
+    """``q_NE ⊗ q ⊗ q_BF`` for attitude quaternions, shape (N, 4) or (4,), scalar first."""
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    single = q.ndim == 1
+    q2 = np.atleast_2d(q)
+    # scipy normalises; keep NaN rows (dropouts) as NaN instead of letting scipy reject them.
+    finite = np.all(np.isfinite(q2), axis=1) & (np.linalg.norm(q2, axis=1) > 0.0)
+    out = np.full(q2.shape, np.nan)
+    if np.any(finite):
+        r = Rotation.from_quat(q2[finite], scalar_first=True)
+        # Not canonicalised: the product is bilinear, so a sign-continuous input stays continuous.
+        out[finite] = (_R_NE * r * _R_BF).as_quat(scalar_first=True, canonical=False)
+    return out[0] if single else out
+
+
+def q_enu_flu_from_ned_frd(q_wxyz: npt.ArrayLike) -> FloatArray:
+    """Attitude quaternion NED/FRD → ENU/FLU, scalar first; shape (N, 4) or (4,)."""
+    return _conjugate_frames(q_wxyz)
+
+
+def q_ned_frd_from_enu_flu(q_wxyz: npt.ArrayLike) -> FloatArray:
+    """Attitude quaternion ENU/FLU → NED/FRD (the same conjugation); shape (N, 4) or (4,)."""
+    return _conjugate_frames(q_wxyz)
+
+
+def q_wxyz_from_euler_ned(roll: npt.ArrayLike, pitch: npt.ArrayLike, yaw: npt.ArrayLike) -> FloatArray:
+    """Aerospace ZYX Euler angles (rad, NED/FRD) → quaternion NED/FRD scalar first; shape (N, 4)."""
+    angles = np.stack(
+        [np.asarray(yaw, np.float64), np.asarray(pitch, np.float64), np.asarray(roll, np.float64)],
+        axis=-1,
+    )
+    angles = np.atleast_2d(angles)
+    out = np.full((angles.shape[0], 4), np.nan)
+    finite = np.all(np.isfinite(angles), axis=1)
+    if np.any(finite):
+        out[finite] = Rotation.from_euler("ZYX", angles[finite]).as_quat(scalar_first=True)
+    return out

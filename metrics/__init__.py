@@ -1,0 +1,1 @@
+"""Metrics: error signals, windows and statistics over runs."""

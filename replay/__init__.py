@@ -1,0 +1,1 @@
+"""Replay: run GEO and INDI open-loop on a recorded log."""

@@ -1,0 +1,1 @@
+"""Report: LaTeX tables, figures, metrics files and the reproducibility check."""

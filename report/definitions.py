@@ -1,0 +1,121 @@
+"""The metric and statistic definitions the report states, keyed by the metrics.csv identifiers.
+
+One place for the wording: captions, report.tex, index.html and metrics.json all read it, so the
+published definition and the machine-readable ``definition`` id never drift apart. The ids point
+into the specification's ``metrics.md``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+METRICS_COLUMNS: tuple[str, ...] = (
+    "experiment",
+    "controller",
+    "condition",
+    "metric",
+    "statistic",
+    "value",
+    "unit",
+    "n_runs",
+    "n_samples",
+)
+"""The metrics.csv columns, in their contractual order (report.md, "Identifiers")."""
+
+KEY_COLUMNS: tuple[str, ...] = METRICS_COLUMNS[:5]
+"""The columns that identify one number: (experiment, controller, condition, metric, statistic)."""
+
+
+class Definition(NamedTuple):
+    """A stated definition: stable id, unit and one sentence of plain text."""
+
+    id: str
+    unit: str
+    text: str
+
+
+METRIC_DEFINITIONS: dict[str, Definition] = {
+    "dx": Definition(
+        "metrics.md#position-error",
+        "m",
+        "|Δx|: absolute x component of the position error e_p = p_ref − p (world frame, Vicon).",
+    ),
+    "dy": Definition(
+        "metrics.md#position-error",
+        "m",
+        "|Δy|: absolute y component of the position error e_p = p_ref − p (world frame, Vicon).",
+    ),
+    "dz": Definition(
+        "metrics.md#position-error",
+        "m",
+        "|Δz|: absolute z component of the position error e_p = p_ref − p (world frame, Vicon).",
+    ),
+    "e_roll": Definition(
+        "metrics.md#attitude-error",
+        "deg",
+        "|e_φ|: absolute roll of the attitude error q_ref ⊗ q⁻¹ as intrinsic ZYX Euler angles.",
+    ),
+    "e_pitch": Definition(
+        "metrics.md#attitude-error",
+        "deg",
+        "|e_θ|: absolute pitch of the attitude error q_ref ⊗ q⁻¹ as intrinsic ZYX Euler angles.",
+    ),
+    "e_yaw": Definition(
+        "metrics.md#attitude-error",
+        "deg",
+        "|e_ψ|: absolute yaw of the attitude error q_ref ⊗ q⁻¹ as intrinsic ZYX Euler angles.",
+    ),
+    "e_lon": Definition(
+        "metrics.md#longitudinal-attitude-error",
+        "deg",
+        "Longitudinal attitude error √(e_φ² + e_θ²), yaw excluded (exp. 5: angle error).",
+    ),
+    "e_pos": Definition(
+        "metrics.md#position-error-norm",
+        "m",
+        "Position error norm ‖e_p‖ = ‖p_ref − p‖.",
+    ),
+    "rise_roll": Definition(
+        "metrics.md#roll-rise-time",
+        "s",
+        "Roll rise time: 10 % to 90 % of each setpoint roll step of at least 2°, mean over steps.",
+    ),
+}
+
+STATISTIC_DEFINITIONS: dict[str, Definition] = {
+    "mean": Definition(
+        "metrics.md#per-run-statistics",
+        "",
+        "Mean over runs of each run's mean of the absolute signal over its evaluation window.",
+    ),
+    "peak": Definition(
+        "metrics.md#per-run-statistics",
+        "",
+        "Mean over runs of each run's maximum of the absolute signal over its evaluation window.",
+    ),
+    "pooled_mean": Definition(
+        "metrics.md#over-repeated-runs",
+        "",
+        "Mean of the per-sample values of all runs of the case, pooled.",
+    ),
+    "pooled_std": Definition(
+        "metrics.md#over-repeated-runs",
+        "",
+        "Standard deviation (ddof = 1) of the per-sample values of all runs, pooled.",
+    ),
+    "run_mean": Definition(
+        "metrics.md#over-repeated-runs",
+        "",
+        "Mean across runs of each run's mean.",
+    ),
+    "run_std": Definition(
+        "metrics.md#over-repeated-runs",
+        "",
+        "Standard deviation (ddof = 1) across runs of each run's mean.",
+    ),
+}
+
+REPRESENTATIVE_RUN_RULE = (
+    "Representative run: the run whose run-level mean position error norm is closest to the "
+    "median over the runs of its case (ties: lowest run index)."
+)
