@@ -15,19 +15,27 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
+def cross3(a: Array, b: Array) -> Array:
+    """Cross product over the last axis (3); ``np.cross`` costs ~50 µs a call in the hot loops."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = ay * bz - az * by
+    out[..., 1] = az * bx - ax * bz
+    out[..., 2] = ax * by - ay * bx
+    return out
+
+
 def quat_multiply(a: Array, b: Array) -> Array:
     """Hamilton product ``a ⊗ b``; shapes (..., 4)."""
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack(
-        (
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ),
-        axis=-1,
-    )
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
 
 
 def quat_conjugate(q: Array) -> Array:
@@ -44,16 +52,16 @@ def quat_rotate(q: Array, v: Array) -> Array:
     """``R(q) v``: body vector to world; q (..., 4), v (..., 3)."""
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross3(u, v)
+    return v + w * t + cross3(u, t)
 
 
 def quat_rotate_inverse(q: Array, v: Array) -> Array:
     """``R(q)ᵀ v``: world vector to body; q (..., 4), v (..., 3)."""
     w = q[..., :1]
     u = -q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross3(u, v)
+    return v + w * t + cross3(u, t)
 
 
 def matrix_from_quaternion(q: Array) -> Array:
@@ -88,7 +96,9 @@ def quat_log(q: Array) -> Array:
     s = np.linalg.norm(vec, axis=-1, keepdims=True)
     angle = 2.0 * np.arctan2(s, qs[..., :1])
     small = s < 1e-12
-    scale = np.where(small, 2.0 / np.where(small, qs[..., :1], 1.0), angle / np.where(small, 1.0, s))
+    scale = np.where(
+        small, 2.0 / np.where(small, qs[..., :1], 1.0), angle / np.where(small, 1.0, s)
+    )
     return vec * scale
 
 

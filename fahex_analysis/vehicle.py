@@ -1,4 +1,4 @@
-"""The vehicle: geometry, rotor frames, the allocation matrix F_B, limits, nominal and plant parameters.
+"""The vehicle: geometry, rotor frames, allocation matrix F_B, limits, nominal and plant values.
 
 ``VehicleConfig`` is read from a TOML file (default ``data/vehicle/fahex.toml``, shipped as package
 data). ``control_model(config, cf_scale)`` is what a controller believes; ``plant_model(config)`` is
@@ -166,7 +166,9 @@ def allocation_matrices(
     cf_arr = np.broadcast_to(np.asarray(cf, dtype=float), (N_ROTORS,))
     ctau_arr = np.broadcast_to(np.asarray(ctau, dtype=float), (N_ROTORS,))
     f1 = (axes * cf_arr[:, None]).T
-    f2 = (np.cross(positions, axes) * cf_arr[:, None] + axes * (spin_directions() * ctau_arr)[:, None]).T
+    f2 = (
+        np.cross(positions, axes) * cf_arr[:, None] + axes * (spin_directions() * ctau_arr)[:, None]
+    ).T
     return f1, f2
 
 
@@ -190,7 +192,7 @@ class ControlModel:
     @property
     def f_b_inv(self) -> Array:
         """Inverse of F_B (constant per model)."""
-        return np.linalg.inv(self.f_b)
+        return np.asarray(np.linalg.inv(self.f_b), dtype=np.float64)
 
 
 def control_model(config: VehicleConfig, cf_scale: float = 1.0) -> ControlModel:

@@ -34,7 +34,7 @@ _HEAD_BYTES = 512
 
 
 def _mavlink_frame_length(head: bytes, at: int) -> int | None:
-    """Length in bytes of the MAVLink frame starting at ``at``, or None when no frame starts there."""
+    """Length in bytes of the MAVLink frame starting at ``at``; None when no frame is there."""
     if at + 3 > len(head):
         return None
     magic, payload = head[at], head[at + 1]

@@ -9,7 +9,8 @@ The one transform, written once:
   (swap north/east, flip down to up);
 - body vectors   ``v_flu = T_BF v_frd`` with ``T_BF = diag(1, -1, -1)`` (rotation by π about x);
 - attitudes      ``R_enu_flu = T_NE · R_ned_frd · T_BF`` (both ``T`` are their own inverse), i.e.
-  ``q_enu_flu = q_NE ⊗ q_ned_frd ⊗ q_BF`` with ``q_NE = (0, 1/√2, 1/√2, 0)``, ``q_BF = (0, 1, 0, 0)``.
+  ``q_enu_flu = q_NE ⊗ q_ned_frd ⊗ q_BF`` with ``q_NE = (0, 1/√2, 1/√2, 0)`` and
+  ``q_BF = (0, 1, 0, 0)``.
 
 Check: a level vehicle whose nose points north has ``q_ned_frd = (1, 0, 0, 0)``; in ENU its nose
 points along +y, a yaw of +90°, ``q_enu_flu = (cos 45°, 0, 0, sin 45°)``.
@@ -63,7 +64,9 @@ def _conjugate_frames(q_wxyz: npt.ArrayLike) -> FloatArray:
     if np.any(finite):
         r = Rotation.from_quat(q2[finite], scalar_first=True)
         # Not canonicalised: the product is bilinear, so a sign-continuous input stays continuous.
-        out[finite] = (_R_NE * r * _R_BF).as_quat(scalar_first=True, canonical=False)
+        # The overall −1 only picks the sign so identity maps to +(cos 45°, 0, 0, sin 45°);
+        # applying the conjugation twice still returns the input exactly.
+        out[finite] = -(_R_NE * r * _R_BF).as_quat(scalar_first=True, canonical=False)
     return out[0] if single else out
 
 
@@ -77,7 +80,9 @@ def q_ned_frd_from_enu_flu(q_wxyz: npt.ArrayLike) -> FloatArray:
     return _conjugate_frames(q_wxyz)
 
 
-def q_wxyz_from_euler_ned(roll: npt.ArrayLike, pitch: npt.ArrayLike, yaw: npt.ArrayLike) -> FloatArray:
+def q_wxyz_from_euler_ned(
+    roll: npt.ArrayLike, pitch: npt.ArrayLike, yaw: npt.ArrayLike
+) -> FloatArray:
     """Aerospace ZYX Euler angles (rad, NED/FRD) → quaternion NED/FRD scalar first; shape (N, 4)."""
     angles = np.stack(
         [np.asarray(yaw, np.float64), np.asarray(pitch, np.float64), np.asarray(roll, np.float64)],

@@ -42,6 +42,11 @@ def _count_backwards(t_ns: np.ndarray) -> int:
     return int(np.count_nonzero(np.diff(t_ns) < 0))
 
 
+def _window_s(rate_hz: float) -> float:
+    """Rate-check window: 1 s, or 20 nominal periods for slow streams."""
+    return max(RATE_WINDOW_S, 20.0 / rate_hz) if rate_hz > 0 else RATE_WINDOW_S
+
+
 def _gaps_and_drops(t_ns: np.ndarray) -> tuple[int, int, float, float]:
     """(gaps, rate-drop windows, nominal rate Hz, longest interval s) of sorted unique stamps."""
     if t_ns.size < 3:
@@ -53,7 +58,7 @@ def _gaps_and_drops(t_ns: np.ndarray) -> tuple[int, int, float, float]:
     gaps = int(np.count_nonzero(dt > GAP_FACTOR * median))
     rate_hz = 1e9 / median
     span_s = (t_ns[-1] - t_ns[0]) / 1e9
-    window_s = max(RATE_WINDOW_S, 20.0 / rate_hz)
+    window_s = _window_s(rate_hz)
     drops = 0
     n_windows = int(span_s // window_s)
     if n_windows >= 3:
@@ -70,9 +75,7 @@ def _nan_rows(frame: pd.DataFrame) -> tuple[pd.DataFrame, int]:
     state built from an attitude message) are not counted as bad samples.
     """
     numeric = [
-        c
-        for c in frame.columns
-        if c != "t_ns" and pd.api.types.is_float_dtype(frame[c].dtype)
+        c for c in frame.columns if c != "t_ns" and pd.api.types.is_float_dtype(frame[c].dtype)
     ]
     if not numeric:
         return frame, 0
@@ -89,8 +92,7 @@ def _nan_rows(frame: pd.DataFrame) -> tuple[pd.DataFrame, int]:
 
 def clean_table(name: str, frame: pd.DataFrame, provenance: Provenance) -> pd.DataFrame:
     """Sort, de-duplicate and check one table with an int64 ``t_ns`` column; counts → provenance."""
-    frame, stats = clean_table_stats(name, frame, provenance)
-    return frame
+    return clean_table_stats(name, frame, provenance)[0]
 
 
 def clean_table_stats(
@@ -127,9 +129,7 @@ def clean_table_stats(
         if key is None:
             gaps, drops, rate_hz, max_gap_s = _gaps_and_drops(frame["t_ns"].to_numpy())
         else:
-            per_group = [
-                _gaps_and_drops(g.to_numpy()) for _, g in frame.groupby(key)["t_ns"]
-            ]
+            per_group = [_gaps_and_drops(g.to_numpy()) for _, g in frame.groupby(key)["t_ns"]]
             if per_group:
                 gaps = sum(p[0] for p in per_group)
                 drops = sum(p[1] for p in per_group)
@@ -140,12 +140,14 @@ def clean_table_stats(
         ("backwards", backwards, "time ran backwards {n}× (rows sorted by stamp)"),
         ("duplicates", duplicates, "{n} duplicated stamps dropped"),
         ("gaps", gaps, "{n} gaps longer than 3× the median period (longest {gap:.3f} s)"),
-        ("rate_drops", drops, "rate below half of {rate:.0f} Hz in {n} one-second windows"),
+        ("rate_drops", drops, "rate below half of {rate:.0f} Hz in {n} windows of {win:.0f} s"),
         ("nan_samples", nan_samples, "{n} samples with NaN/Inf values kept as NaN"),
     ):
         if n:
             provenance.count(f"{name}.{what}", n)
-            provenance.warn(f"{name}: " + text.format(n=n, gap=max_gap_s, rate=rate_hz))
+            provenance.warn(
+                f"{name}: " + text.format(n=n, gap=max_gap_s, rate=rate_hz, win=_window_s(rate_hz))
+            )
 
     stats = TimelineStats(
         rows=len(frame),

@@ -44,6 +44,7 @@ from fahex_analysis.metrics.signals import (
 from fahex_analysis.metrics.windows import (
     Axis,
     DetectedIntervals,
+    SetpointStep,
     Window,
     evaluation_window,
     gust_windows,
@@ -229,9 +230,18 @@ def _crossing(t: FloatArray, progress: FloatArray, level: float) -> float | None
     return float(t[i - 1] + frac * (t[i] - t[i - 1]))
 
 
-def roll_rise_steps(sig: ErrorSignals, log: FlightLog, window: Window) -> list[RollStep]:
-    """Roll steps (|Δ| ≥ 2°) of the setpoint inside ``window`` with their measured rise."""
-    all_steps = setpoint_steps(log)
+def roll_rise_steps(
+    sig: ErrorSignals,
+    log: FlightLog,
+    window: Window,
+    *,
+    steps: Sequence[SetpointStep] | None = None,
+) -> list[RollStep]:
+    """Roll steps (|Δ| ≥ 2°) of the setpoint inside ``window`` with their measured rise.
+
+    ``steps`` reuses a :func:`setpoint_steps` result.
+    """
+    all_steps = list(steps) if steps is not None else setpoint_steps(log)
     change_times = np.unique(np.array([s.t for s in all_steps], dtype=np.float64))
     ok = np.isfinite(sig.roll)
     t, roll = sig.t[ok], sig.roll[ok]
@@ -303,6 +313,7 @@ def run_metrics(
             f"({n_nan} excluded as NaN/invalid); at least {min_samples} are needed"
         )
 
+    sp_steps = setpoint_steps(log)
     stats: dict[str, SignalStats] = {}
     for name in SIGNAL_NAMES:
         values = np.abs(sig.signal(name)[use])
@@ -321,8 +332,8 @@ def run_metrics(
         e_yaw=stats["e_yaw"],
         e_lon=stats["e_lon"],
         e_pos=stats["e_pos"],
-        roll_steps=tuple(roll_rise_steps(sig, log, win)),
-        steps=tuple(step_windows(log, win)),
+        roll_steps=tuple(roll_rise_steps(sig, log, win, steps=sp_steps)),
+        steps=tuple(step_windows(log, win, steps=sp_steps)),
         loads=tuple(load_windows(log, detected=detected_loads, within=win)),
         gusts=tuple(gust_windows(log, detected=detected_gusts, within=win)),
         e_lon_samples=_readonly(sig.e_lon[use]),

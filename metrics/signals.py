@@ -2,8 +2,10 @@
 
 Conventions (pinned by ``tests/test_metrics.py``):
 
-- Quaternions are ``(w, x, y, z)`` (``q_wxyz``); ``R(q)`` maps body → world. SciPy's ``Rotation``
-  is scalar-last, so every conversion goes through :func:`rotation_from_wxyz`.
+- Quaternions are ``(w, x, y, z)`` (``q_wxyz``); ``R(q)`` maps body → world. The per-sample maths
+  uses vectorised helpers (:func:`quat_multiply_wxyz`, :func:`euler_zyx_deg`; SciPy's
+  ``Rotation`` costs ~5 ms per product on 10 k samples); they are tested against SciPy, whose
+  scalar-last layout is crossed only in :func:`rotation_from_wxyz`.
 - Position error ``e_p = p_ref − p`` (world frame, m); ``dx, dy, dz = |e_p|`` per axis,
   ``e_pos = ‖e_p‖``.
 - Attitude error rotation ``q_ref ⊗ q⁻¹`` (the paper's ``e_q = q_d ⊗ q_b⁻¹``), written as intrinsic
@@ -17,12 +19,12 @@ Conventions (pinned by ``tests/test_metrics.py``):
   ``valid`` is False. Windows count them (``n_nan``) and exclude them from statistics.
 
 Public API: :func:`error_signals` → :class:`ErrorSignals` (arrays over all pose samples, with
-``.to_pandas()`` for plots), :func:`euler_zyx_deg`, :func:`rotation_from_wxyz`, :func:`wrap_deg`.
+``.to_pandas()`` for plots), :func:`euler_zyx_deg`, :func:`quat_multiply_wxyz`,
+:func:`rotation_from_wxyz` (the SciPy boundary), :func:`wrap_deg`.
 """
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,25 +88,41 @@ def rotation_from_wxyz(q_wxyz: npt.ArrayLike) -> Rotation:
     return Rotation.from_quat(q[..., [1, 2, 3, 0]])
 
 
-def _euler_zyx_deg_rot(rot: Rotation) -> FloatArray:
-    """(roll, pitch, yaw) in degrees, shape (N, 3), from intrinsic ZYX of ``rot``."""
-    with warnings.catch_warnings():
-        # At ±90° pitch SciPy warns and sets the third angle to zero; the result is still a valid
-        # ZYX decomposition, and a per-sample warning would drown real messages.
-        warnings.filterwarnings("ignore", message="Gimbal lock detected", category=UserWarning)
-        ypr = np.atleast_2d(rot.as_euler("ZYX", degrees=True))
-    return wrap_deg(ypr[:, ::-1])
+def quat_multiply_wxyz(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton product ``a ⊗ b`` of quaternions (w, x, y, z); (N, 4) × (N, 4) → (N, 4)."""
+    aw, ax, ay, az = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    bw, bx, by, bz = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=1,
+    )
 
 
 def euler_zyx_deg(q_wxyz: npt.ArrayLike) -> FloatArray:
     """(roll, pitch, yaw) in degrees from quaternions ``(w, x, y, z)``; (N, 4) → (N, 3).
 
-    Intrinsic ZYX (yaw, then pitch, then roll); angles wrapped to (−180, 180].
+    Intrinsic ZYX (yaw, then pitch, then roll), i.e. ``R = Rz(yaw) Ry(pitch) Rx(roll)``; angles
+    wrapped to (−180, 180], pitch in [−90, 90]. Quaternions are normalised first; every term is
+    quadratic in q, so q and −q give the same angles. Agrees with SciPy's
+    ``Rotation.as_euler("ZYX")`` (pinned by a test) at a fraction of its cost.
     """
     q = np.atleast_2d(np.asarray(q_wxyz, dtype=np.float64))
     if q.shape[0] == 0:
         return np.empty((0, 3), dtype=np.float64)
-    return _euler_zyx_deg_rot(rotation_from_wxyz(q))
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    # Clip: round-off can push |sin(pitch)| a hair above 1 near ±90°.
+    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    angles = np.degrees(np.stack([roll, pitch, yaw], axis=1))
+    # arctan2 already lies in [−180°, 180°]: only −180° needs moving to fit (−180, 180].
+    return np.asarray(np.where(angles <= -180.0, angles + 360.0, angles), dtype=np.float64)
 
 
 def _readonly(a: FloatArray | BoolArray) -> None:
@@ -173,6 +191,11 @@ def _require(log: FlightLog, table: str, columns: tuple[str, ...]) -> pd.DataFra
     return df
 
 
+def _columns(df: pd.DataFrame, columns: tuple[str, ...]) -> FloatArray:
+    """(N, len(columns)) float64 array; column by column, as the controller table is mixed-type."""
+    return np.column_stack([df[c].to_numpy(dtype=np.float64) for c in columns])
+
+
 def _finite_quat_mask(q: FloatArray) -> BoolArray:
     norm = np.linalg.norm(q, axis=1)
     return np.asarray(np.isfinite(q).all(axis=1) & (norm > 1e-9), dtype=np.bool_)
@@ -187,30 +210,37 @@ def error_signals(log: FlightLog) -> ErrorSignals:
     pose = _require(log, "pose", POSE_COLUMNS)
     ctrl = _require(log, "controller", REFERENCE_COLUMNS)
 
-    left = pose.loc[:, list(POSE_COLUMNS)].astype("float64")
-    left = left.sort_values("t", kind="stable", ignore_index=True)
-    right = ctrl.loc[:, list(REFERENCE_COLUMNS)].astype("float64")
-    right = right[np.isfinite(right["t"].to_numpy())]
-    right = right.sort_values("t", kind="stable", ignore_index=True)
-    right = right.rename(columns={"t": "t_ref"})
+    pose_arr = _columns(pose, POSE_COLUMNS)
+    if not np.all(np.diff(pose_arr[:, 0]) >= 0.0):
+        pose_arr = pose_arr[np.argsort(pose_arr[:, 0], kind="stable")]
+    ref_arr = _columns(ctrl, REFERENCE_COLUMNS)
+    ref_arr = ref_arr[np.isfinite(ref_arr[:, 0])]
+    if not np.all(np.diff(ref_arr[:, 0]) >= 0.0):
+        ref_arr = ref_arr[np.argsort(ref_arr[:, 0], kind="stable")]
 
-    t_pose = left["t"].to_numpy(dtype=np.float64)
+    t_pose = pose_arr[:, 0]
     finite_t = np.isfinite(t_pose)
-    # merge_asof refuses NaN keys; NaN-stamped pose rows stay invalid with a NaN reference.
+    n = t_pose.shape[0]
+    # As-of join on the row index only (the values are gathered with numpy afterwards);
+    # merge_asof refuses NaN keys, so NaN-stamped pose rows stay invalid with no reference.
     joined = pd.merge_asof(
-        left[finite_t],
-        right,
+        pd.DataFrame({"t": t_pose[finite_t]}),
+        pd.DataFrame(
+            {"t_ref": ref_arr[:, 0], "row": np.arange(ref_arr.shape[0], dtype=np.float64)}
+        ),
         left_on="t",
         right_on="t_ref",
         direction="backward",
         allow_exact_matches=True,
     )
-    n = len(left)
+    row = joined["row"].to_numpy(dtype=np.float64)
+    has_ref = np.zeros(n, dtype=np.bool_)
+    has_ref[finite_t] = np.isfinite(row)
     ref = np.full((n, 7), np.nan)
-    ref[finite_t] = joined.loc[:, list(REFERENCE_COLUMNS[1:])].to_numpy(dtype=np.float64)
+    ref[has_ref] = ref_arr[row[np.isfinite(row)].astype(np.int64), 1:]
 
-    p = left[["x", "y", "z"]].to_numpy(dtype=np.float64)
-    q = left[["qw", "qx", "qy", "qz"]].to_numpy(dtype=np.float64)
+    p = pose_arr[:, 1:4]
+    q = pose_arr[:, 4:8]
     p_ref = ref[:, :3]
     q_ref = ref[:, 3:]
 
@@ -222,17 +252,15 @@ def error_signals(log: FlightLog) -> ErrorSignals:
         & _finite_quat_mask(q_ref)
     )
 
-    e_p = np.full((n, 3), np.nan)
-    e_p[valid] = p_ref[valid] - p[valid]
-    e_att = np.full((n, 3), np.nan)
-    meas = np.full((n, 3), np.nan)
-    if valid.any():
-        r_err = rotation_from_wxyz(q_ref[valid]) * rotation_from_wxyz(q[valid]).inv()
-        e_att[valid] = _euler_zyx_deg_rot(r_err)
-    # The measured attitude needs no reference (rise times use it against the setpoint).
-    meas_ok = finite_t & _finite_quat_mask(q)
-    if meas_ok.any():
-        meas[meas_ok] = euler_zyx_deg(q[meas_ok])
+    # Computed on every row (invalid rows give NaN or garbage, masked right after) because
+    # boolean gathers/scatters would cost more than the arithmetic itself.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e_p = np.where(valid[:, None], p_ref - p, np.nan)
+        q_inv = q * np.array([1.0, -1.0, -1.0, -1.0])  # conjugate = inverse of a unit quaternion
+        e_att = np.where(valid[:, None], euler_zyx_deg(quat_multiply_wxyz(q_ref, q_inv)), np.nan)
+        # The measured attitude needs no reference (rise times use it against the setpoint).
+        meas_ok = finite_t & _finite_quat_mask(q)
+        meas = np.where(meas_ok[:, None], euler_zyx_deg(q), np.nan)
 
     return ErrorSignals(
         t=t_pose.copy(),

@@ -69,7 +69,9 @@ class Window:
     t_end: float
     kind: WindowKind
     axis: Axis | None = None  # set for step windows only
-    source: str = "events"
+    # Where the bounds came from: "events", "setpoint", "pose", "detected", or "given" (by a
+    # caller); evaluation windows use "<start>..<end>" (see the module docstring).
+    source: str = "given"
 
     @property
     def duration(self) -> float:
@@ -209,15 +211,18 @@ def setpoint_steps(log: FlightLog) -> list[SetpointStep]:
     return sorted(steps, key=lambda s: (s.t, _AXES.index(s.axis)))
 
 
-def step_windows(log: FlightLog, within: Window | None = None) -> list[Window]:
+def step_windows(
+    log: FlightLog, within: Window | None = None, *, steps: Sequence[SetpointStep] | None = None
+) -> list[Window]:
     """Experiment 1's active-axis windows from the setpoint steps, inside ``within``.
 
     ``within`` defaults to :func:`evaluation_window`; steps after its end are ignored.
+    ``steps`` reuses a :func:`setpoint_steps` result.
     """
     span = within if within is not None else evaluation_window(log)
     # One axis per setpoint change instant: the one that moved most.
     by_time: dict[float, SetpointStep] = {}
-    for step in setpoint_steps(log):
+    for step in steps if steps is not None else setpoint_steps(log):
         best = by_time.get(step.t)
         if best is None or abs(step.delta_deg) > abs(best.delta_deg):
             by_time[step.t] = step

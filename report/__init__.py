@@ -1,1 +1,7 @@
-"""Report: LaTeX tables, figures, metrics files and the reproducibility check."""
+"""Report: LaTeX tables, figures, metrics files and the reproducibility check.
+
+Entry point: ``fahex_analysis.report.outputs.write_report``. Modules: ``definitions`` (stated
+metric definitions), ``tables`` (six tables, jinja2 templates in ``templates/``), ``figures``
+(matplotlib, no import-time side effects), ``outputs`` (report folder, atomic), ``expected``
+(write/check expected metrics), ``golden`` (regenerate ``tests/golden/table*.tex``).
+"""

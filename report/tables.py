@@ -64,7 +64,7 @@ def _finalize_tex(value: object) -> object:
 
 @functools.lru_cache(maxsize=1)
 def tex_environment() -> jinja2.Environment:
-    """The jinja2 environment for LaTeX templates: ``\\VAR{}``, ``\\BLOCK{}``, ``\\#{}`` delimiters."""
+    """The jinja2 environment for LaTeX: ``\\VAR{}``, ``\\BLOCK{}``, ``\\#{}`` delimiters."""
     env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)),
         block_start_string=r"\BLOCK{",
@@ -234,8 +234,12 @@ def _rows(
     labels_tex: Mapping[str, str], labels_html: Mapping[str, str], stat: str, unit: str
 ) -> tuple[Header, ...]:
     return tuple(
-        _h(f"{labels_tex[m]} {stat} [{unit}]", f"{labels_html[m]} {stat} [{unit}]", metric=m,
-           statistic=stat)
+        _h(
+            f"{labels_tex[m]} {stat} [{unit}]",
+            f"{labels_html[m]} {stat} [{unit}]",
+            metric=m,
+            statistic=stat,
+        )
         for m in labels_tex
     )
 
@@ -244,25 +248,45 @@ def _case(tex: str, html: str, controller: str, condition: str) -> Header:
     return _h(tex, html, controller=controller, condition=condition)
 
 
-_NORM_LON = _h(r"Lon.\ att.\ error [deg]", "Lon. att. error [deg]", metric="e_lon",
-               statistic="pair")
+_NORM_LON = _h(
+    r"Lon.\ att.\ error [deg]", "Lon. att. error [deg]", metric="e_lon", statistic="pair"
+)
 _NORM_POS = _h(r"Pos.\ error [m]", "Pos. error [m]", metric="e_pos", statistic="pair")
 
 
 def _per_controller_norms(angle: str) -> tuple[Header, ...]:
     out = []
     for ctrl, label in (("indi", "INDI"), ("geo", "GEO")):
-        out.append(_h(f"{label} {angle}\\ [deg]", f"{label} {angle} [deg]", controller=ctrl,
-                      metric="e_lon", statistic="pair"))
-        out.append(_h(f"{label} pos.\\ [m]", f"{label} pos. [m]", controller=ctrl,
-                      metric="e_pos", statistic="pair"))
+        out.append(
+            _h(
+                f"{label} {angle}\\ [deg]",
+                f"{label} {angle} [deg]",
+                controller=ctrl,
+                metric="e_lon",
+                statistic="pair",
+            )
+        )
+        out.append(
+            _h(
+                f"{label} pos.\\ [m]",
+                f"{label} pos. [m]",
+                controller=ctrl,
+                metric="e_pos",
+                statistic="pair",
+            )
+        )
     return tuple(out)
 
 
 TABLE_SPECS: tuple[TableSpec, ...] = (
     TableSpec(
-        1, "table1", "exp1", "Experiment 1: metrics for parameter uncertainty",
-        "table1.tex.j2", "tab:exp1_metrics", _METRIC,
+        1,
+        "table1",
+        "exp1",
+        "Experiment 1: metrics for parameter uncertainty",
+        "table1.tex.j2",
+        "tab:exp1_metrics",
+        _METRIC,
         (
             _rows(_POS_TEX, _POS_HTML, "mean", "m"),
             _rows(_POS_TEX, _POS_HTML, "peak", "m"),
@@ -277,8 +301,13 @@ TABLE_SPECS: tuple[TableSpec, ...] = (
         ),
     ),
     TableSpec(
-        2, "table2", "exp1", "Aggregate norm error statistics across all repeated-test cases",
-        "table2.tex.j2", "tab:exp1_norms", _h("Case", "Case"),
+        2,
+        "table2",
+        "exp1",
+        "Aggregate norm error statistics across all repeated-test cases",
+        "table2.tex.j2",
+        "tab:exp1_norms",
+        _h("Case", "Case"),
         (
             (
                 _case("INDI", "INDI", "indi", "nominal"),
@@ -290,8 +319,13 @@ TABLE_SPECS: tuple[TableSpec, ...] = (
         (_NORM_LON, _NORM_POS),
     ),
     TableSpec(
-        3, "table3", "exp2", "Experiment 2: metrics for hover disturbance rejection",
-        "table3.tex.j2", "tab:exp2_metrics", _METRIC,
+        3,
+        "table3",
+        "exp2",
+        "Experiment 2: metrics for hover disturbance rejection",
+        "table3.tex.j2",
+        "tab:exp2_metrics",
+        _METRIC,
         (
             _rows(_POS_TEX, _POS_HTML, "mean", "m"),
             _rows(_POS_TEX, _POS_HTML, "peak", "m"),
@@ -304,9 +338,13 @@ TABLE_SPECS: tuple[TableSpec, ...] = (
         ),
     ),
     TableSpec(
-        4, "table4", "exp3",
+        4,
+        "table4",
+        "exp3",
         "Experiment 3: attitude tracking error statistics under nominal and gust disturbances",
-        "table4.tex.j2", "tab:exp3_metrics", _METRIC,
+        "table4.tex.j2",
+        "tab:exp3_metrics",
+        _METRIC,
         (
             _rows(_ATT_TEX, _ATT_HTML, "mean", "deg"),
             _rows(_ATT_TEX, _ATT_HTML, "peak", "deg"),
@@ -319,18 +357,24 @@ TABLE_SPECS: tuple[TableSpec, ...] = (
         ),
     ),
     TableSpec(
-        5, "table5", "exp4", "Controller frequency norm error statistics",
-        "table5.tex.j2", "tab:exp4_norms", _h(r"$f_c$ [Hz]", "f_c [Hz]"),
-        (
-            tuple(
-                _h(hz, hz, condition=f"{hz}hz") for hz in ("50", "62.5", "125", "250", "500")
-            ),
-        ),
+        5,
+        "table5",
+        "exp4",
+        "Controller frequency norm error statistics",
+        "table5.tex.j2",
+        "tab:exp4_norms",
+        _h(r"$f_c$ [Hz]", "f_c [Hz]"),
+        (tuple(_h(hz, hz, condition=f"{hz}hz") for hz in ("50", "62.5", "125", "250", "500")),),
         _per_controller_norms("lon."),
     ),
     TableSpec(
-        6, "table6", "exp5", "Sensor-degradation norm error statistics",
-        "table6.tex.j2", "tab:exp5_norms", _h(r"Noise [$\times\sigma^2$]", "Noise [× σ²]"),
+        6,
+        "table6",
+        "exp5",
+        "Sensor-degradation norm error statistics",
+        "table6.tex.j2",
+        "tab:exp5_norms",
+        _h(r"Noise [$\times\sigma^2$]", "Noise [× σ²]"),
         (
             tuple(
                 _h(level, level, condition=f"noise{level}")
@@ -357,7 +401,8 @@ def check_metrics_frame(metrics_df: pd.DataFrame) -> None:
     if bool(dup.any()):
         first = metrics_df.loc[dup, list(KEY_COLUMNS)].iloc[0].tolist()
         raise ConfigError(
-            f"metrics frame has {int(dup.sum())} rows with repeated keys, e.g. {'/'.join(map(str, first))}"
+            f"metrics frame has {int(dup.sum())} rows with repeated keys, "
+            f"e.g. {'/'.join(map(str, first))}"
         )
 
 
@@ -414,16 +459,21 @@ def fill_table(spec: TableSpec, lookup: _Lookup, options: TableOptions) -> Table
             for col in spec.columns:
                 key = {**row.key, **col.key}
                 ctrl, cond, metric, stat = (
-                    key["controller"], key["condition"], key["metric"], key["statistic"]
+                    key["controller"],
+                    key["condition"],
+                    key["metric"],
+                    key["statistic"],
                 )
                 paired = stat == "pair"
                 value, n = lookup.get(
                     spec.experiment, ctrl, cond, metric, mean_stat if paired else stat
                 )
-                spread = lookup.get(spec.experiment, ctrl, cond, metric, std_stat)[0] if paired else None
+                spread = (
+                    lookup.get(spec.experiment, ctrl, cond, metric, std_stat)[0] if paired else None
+                )
                 if n is not None:
                     runs.append(n)
-                if value is None:
+                if value is None or (paired and spread is None):
                     n_missing += 1
                 cells.append(Cell(value, spread, _decimals(metric, paired, options), paired))
             rows.append(TableRow(row, tuple(cells)))
@@ -437,9 +487,7 @@ def fill_table(spec: TableSpec, lookup: _Lookup, options: TableOptions) -> Table
     )
 
 
-def build_tables(
-    metrics_df: pd.DataFrame, options: TableOptions | None = None
-) -> list[TableData]:
+def build_tables(metrics_df: pd.DataFrame, options: TableOptions | None = None) -> list[TableData]:
     """The tables whose experiment has rows in ``metrics_df``, in paper order."""
     opts = options or TableOptions()
     lookup = _Lookup(metrics_df)
@@ -472,14 +520,10 @@ def render_table_html(table: TableData, options: TableOptions | None = None) -> 
     )
 
 
-def render_tables(
-    metrics_df: pd.DataFrame, options: TableOptions | None = None
-) -> dict[str, str]:
+def render_tables(metrics_df: pd.DataFrame, options: TableOptions | None = None) -> dict[str, str]:
     """Table file name (``table1.tex`` …) → LaTeX source, for the experiments present."""
     opts = options or TableOptions()
-    return {
-        f"{t.spec.name}.tex": render_table_tex(t, opts) for t in build_tables(metrics_df, opts)
-    }
+    return {f"{t.spec.name}.tex": render_table_tex(t, opts) for t in build_tables(metrics_df, opts)}
 
 
 def experiments_in(metrics_df: pd.DataFrame) -> list[str]:

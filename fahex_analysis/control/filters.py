@@ -49,7 +49,8 @@ class DiscreteFilter:
 
     def step(self, x_prev: Array, m: Array) -> Array:
         """x_k = A_d x_{k−1} + B_d m_k; x (..., 2), m (...) → new x (..., 2)."""
-        return x_prev @ self.ad.T + m[..., None] * self.bd
+        # Product-and-sum, not matmul: identical bits whatever the batch size (see law.matvec).
+        return (self.ad * x_prev[..., None, :]).sum(axis=-1) + m[..., None] * self.bd
 
     def transfer_functions(self) -> tuple[Array, Array, Array]:
         """(b_value, b_derivative, a): m → y and m → ẏ as polynomials in z⁻¹ (for lfilter)."""
@@ -71,4 +72,3 @@ class DiscreteFilter:
         value, _ = lfilter(b_val, den, m, axis=0, zi=zi_val)
         deriv, _ = lfilter(b_der, den, m, axis=0, zi=zi_der)
         return np.asarray(value, dtype=float), np.asarray(deriv, dtype=float)
-

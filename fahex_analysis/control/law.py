@@ -16,12 +16,13 @@ from numpy.typing import NDArray
 from fahex_analysis.control.params import Gains
 from fahex_analysis.control.reference import Reference
 from fahex_analysis.quaternion import (
+    cross3,
     quat_conjugate,
     quat_multiply,
     quat_rotate,
     quat_rotate_inverse,
 )
-from fahex_analysis.vehicle import G, ControlModel
+from fahex_analysis.vehicle import ControlModel, G
 
 Array = NDArray[np.float64]
 E3 = np.array([0.0, 0.0, 1.0])
@@ -46,7 +47,7 @@ class ModelArrays:
             mass=np.asarray(model.mass_kg),
             inertia=model.inertia_kg_m2,
             f_b=f_b,
-            f_b_inv=np.linalg.inv(f_b),
+            f_b_inv=np.asarray(np.linalg.inv(f_b), dtype=np.float64),
             speed_min=model.speed_min_rad_s,
             speed_max=model.speed_max_rad_s,
         )
@@ -59,14 +60,19 @@ class ModelArrays:
             mass=np.array([[m.mass_kg] for m in models]),
             inertia=np.stack([m.inertia_kg_m2 for m in models]),
             f_b=f_b,
-            f_b_inv=np.linalg.inv(f_b),
+            f_b_inv=np.asarray(np.linalg.inv(f_b), dtype=np.float64),
             speed_min=models[0].speed_min_rad_s,
             speed_max=models[0].speed_max_rad_s,
         )
 
 
-def _matvec(m: Array, x: Array) -> Array:
-    return np.matmul(m, x[..., None])[..., 0]
+def matvec(m: Array, x: Array) -> Array:
+    """m @ x over the last axes, broadcasting; (..., r, c) × (..., c) → (..., r).
+
+    An explicit product-and-sum rather than ``np.matmul``: BLAS picks kernels by batch size, so
+    matmul's last bits would depend on how many runs share a simulator batch or a replay.
+    """
+    return (m * x[..., None, :]).sum(axis=-1)
 
 
 def attitude_error(q: Array, q_ref: Array) -> Array:
@@ -76,9 +82,7 @@ def attitude_error(q: Array, q_ref: Array) -> Array:
     return 2.0 * sign * e_q[..., 1:]
 
 
-def pseudo_controls(
-    p: Array, v: Array, q: Array, w: Array, ref: Reference, gains: Gains
-) -> Array:
+def pseudo_controls(p: Array, v: Array, q: Array, w: Array, ref: Reference, gains: Gains) -> Array:
     """ν = [ν_p (world, m/s²); ν_att (body, rad/s²)]; (..., 6)."""
     nu_p = ref.a_ref + gains.k_p * (ref.p_ref - p) + gains.k_v * (ref.v_ref - v)
     e_r = attitude_error(q, ref.q_ref)
@@ -91,9 +95,9 @@ def pseudo_controls(
 def geo_input(q: Array, w: Array, nu: Array, model: ModelArrays) -> Array:
     """GEO: u = F_B⁻¹ [Rᵀ m (ν_p + g e3); J ν_att + ω × J ω]; (..., 6)."""
     force = model.mass * quat_rotate_inverse(q, nu[..., :3] + G * E3)
-    jw = _matvec(model.inertia, w)
-    torque = _matvec(model.inertia, nu[..., 3:]) + np.cross(w, jw)
-    return _matvec(model.f_b_inv, np.concatenate((force, torque), axis=-1))
+    jw = matvec(model.inertia, w)
+    torque = matvec(model.inertia, nu[..., 3:]) + cross3(w, jw)
+    return matvec(model.f_b_inv, np.concatenate((force, torque), axis=-1))
 
 
 def indi_input(
@@ -101,8 +105,8 @@ def indi_input(
 ) -> Array:
     """INDI: u = u0 + F_B⁻¹ [Rᵀ m (ν_p − p̈0); J (ν_att − ω̇0)]; (..., 6)."""
     force = model.mass * quat_rotate_inverse(q, nu[..., :3] - p_ddot0)
-    torque = _matvec(model.inertia, nu[..., 3:] - w_dot0)
-    return u0 + _matvec(model.f_b_inv, np.concatenate((force, torque), axis=-1))
+    torque = matvec(model.inertia, nu[..., 3:] - w_dot0)
+    return u0 + matvec(model.f_b_inv, np.concatenate((force, torque), axis=-1))
 
 
 def measured_acceleration(q: Array, specific_force_body: Array) -> Array:
@@ -110,7 +114,7 @@ def measured_acceleration(q: Array, specific_force_body: Array) -> Array:
     return quat_rotate(q, specific_force_body) - G * E3
 
 
-def allocate(u: Array, model: ModelArrays) -> tuple[Array, Array]:
+def allocate(u: Array, model: ModelArrays) -> tuple[Array, NDArray[np.bool_]]:
     """w_cmd = sign(u)√|u| clipped to the speed limits [rad/s], and whether any rotor saturated."""
     w = np.sign(u) * np.sqrt(np.abs(u))
     w_cmd = np.clip(w, model.speed_min, model.speed_max)

@@ -46,7 +46,7 @@ def reference_at_rest(p_cmd: Array, q_cmd: Array) -> ReferenceState:
         p_ref=np.array(p_cmd, dtype=float),
         v_ref=np.zeros_like(p_cmd, dtype=float),
         q_ref=np.array(q, dtype=float),
-        w_ref=np.zeros(np.shape(q_cmd)[:-1] + (3,)),
+        w_ref=np.zeros((*np.shape(q_cmd)[:-1], 3)),
     )
 
 
@@ -79,9 +79,7 @@ def reference_step(
     return out, ReferenceState(p_next, v_next, q_next, w_next)
 
 
-def reference_series(
-    p_cmd: Array, q_cmd: Array, params: ReferenceParams, dt: float
-) -> Reference:
+def reference_series(p_cmd: Array, q_cmd: Array, params: ReferenceParams, dt: float) -> Reference:
     """Run the reference model over per-tick setpoints (T, 3) and (T, 4); outputs (T, ...)."""
     n = len(p_cmd)
     state = reference_at_rest(p_cmd[0], q_cmd[0])

@@ -27,7 +27,7 @@ import numpy.typing as npt
 _BASE, _NAME, _ARRAY, _SEQUENCE = 1, 2, 3, 4
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
 
-_PRIMITIVE_DTYPES: dict[str, str] = {
+PRIMITIVE_DTYPES: dict[str, str] = {
     "bool": "?",
     "byte": "u1",
     "char": "u1",
@@ -83,7 +83,9 @@ class FixedLayout:
 
     def empty(self, n: int) -> npt.NDArray[np.void]:
         """``n`` records, numeric fields zero, constant spans filled (ready to assign fields)."""
-        return np.frombuffer(self.template() * n, dtype=self.dtype).copy()
+        # Not .copy(): numpy copies structured arrays field by field and would drop the constant
+        # bytes that sit between fields (string contents, the encapsulation header).
+        return np.frombuffer(bytearray(self.template() * n), dtype=self.dtype)
 
     def encode(self, records: npt.NDArray[np.void]) -> bytes:
         """One contiguous buffer of ``len(records)`` payloads, ``self.size`` bytes each."""
@@ -105,9 +107,10 @@ class FixedLayout:
             )
         for offset, data in self.constants:
             want = np.frombuffer(data, dtype=np.uint8)
-            if not np.array_equal(rows[:, offset : offset + len(data)], np.broadcast_to(
-                want, (rows.shape[0], len(data))
-            )):
+            if not np.array_equal(
+                rows[:, offset : offset + len(data)],
+                np.broadcast_to(want, (rows.shape[0], len(data))),
+            ):
                 raise NotFixedLayout(f"{self.typename}: bytes at offset {offset} vary")
         return np.ascontiguousarray(rows).view(self.dtype).reshape(rows.shape[0])
 
@@ -116,14 +119,14 @@ class FixedLayout:
         lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=len(payloads))
         if len(payloads) and not np.all(lengths == self.size):
             raise NotFixedLayout(f"{self.typename}: payload lengths differ from {self.size}")
-        rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), self.size)
+        rows = np.frombuffer(bytearray(b"".join(payloads)), dtype=np.uint8).reshape(-1, self.size)
         return self.decode_matrix(rows)
 
     def with_size(self, size: int) -> FixedLayout:
         """The same layout padded to ``size`` bytes (writers may pad payloads to 4 or 8 bytes)."""
         if size < self.size:
             raise NotFixedLayout(f"{self.typename}: payload of {size} bytes < layout {self.size}")
-        fields = self.dtype.fields or {}
+        fields: Mapping[str, Any] = self.dtype.fields or {}
         names = list(fields)
         dtype = np.dtype(
             {
@@ -144,15 +147,19 @@ class _Walker:
         fielddefs: Fielddefs,
         strings: Mapping[str, str] | None,
         payload: bytes | memoryview | None,
+        ros1: bool = False,
     ) -> None:
         self.fielddefs = fielddefs
+        self.ros1 = ros1
+        # ROS 1 serialisation: no encapsulation header, no alignment, strings without NUL.
+        self.origin = 0 if ros1 else 4
         self.strings = strings
         self.payload = payload
         self.pos = 0  # relative to the byte after the encapsulation header
         self.names: list[str] = []
         self.formats: list[Any] = []
         self.offsets: list[int] = []
-        self.constants: list[tuple[int, bytes]] = [(0, CDR_LE_HEADER[:2])]
+        self.constants: list[tuple[int, bytes]] = [] if ros1 else [(0, CDR_LE_HEADER[:2])]
         self.found: list[tuple[str, str]] = []
 
     def struct(self, typename: str, prefix: str) -> None:
@@ -181,33 +188,36 @@ class _Walker:
         if typ == "string":
             self.string(path)
             return
-        if typ not in _PRIMITIVE_DTYPES:
+        if typ not in PRIMITIVE_DTYPES:
             raise NotFixedLayout(f"{path}: type {typ!r} has no fixed layout")
-        dtype = np.dtype(_PRIMITIVE_DTYPES[typ])
-        self.pos = _align(self.pos, min(dtype.itemsize, 8))
+        dtype = np.dtype(PRIMITIVE_DTYPES[typ])
+        if not self.ros1:
+            self.pos = _align(self.pos, min(dtype.itemsize, 8))
         self.names.append(path)
         self.formats.append((dtype, shape) if shape else dtype)
-        self.offsets.append(4 + self.pos)
+        self.offsets.append(self.origin + self.pos)
         self.pos += dtype.itemsize * int(np.prod(shape, dtype=np.int64))
 
     def string(self, path: str) -> None:
-        self.pos = _align(self.pos, 4)
+        if not self.ros1:
+            self.pos = _align(self.pos, 4)
+        nul = 0 if self.ros1 else 1
         if self.strings is not None:
             if path not in self.strings:
                 raise NotFixedLayout(f"{path}: no constant value given for this string")
             value = self.strings[path].encode()
         else:
             assert self.payload is not None
-            start = 4 + self.pos
+            start = self.origin + self.pos
             if start + 4 > len(self.payload):
                 raise NotFixedLayout(f"{path}: payload too short")
             (length,) = struct.unpack_from("<I", self.payload, start)
             end = start + 4 + length
-            if length == 0 or end > len(self.payload) or self.payload[end - 1] != 0:
+            if length < nul or end > len(self.payload) or (nul and self.payload[end - 1] != 0):
                 raise NotFixedLayout(f"{path}: malformed string")
-            value = bytes(self.payload[start + 4 : end - 1])
-        data = struct.pack("<I", len(value) + 1) + value + b"\x00"
-        self.constants.append((4 + self.pos, data))
+            value = bytes(self.payload[start + 4 : end - nul])
+        data = struct.pack("<I", len(value) + nul) + value + b"\x00" * nul
+        self.constants.append((self.origin + self.pos, data))
         self.found.append((path, value.decode(errors="replace")))
         self.pos += len(data)
 
@@ -218,26 +228,35 @@ class _Walker:
                 "names": self.names,
                 "formats": self.formats,
                 "offsets": self.offsets,
-                "itemsize": 4 + self.pos,
+                "itemsize": self.origin + self.pos,
             }
         )
         return FixedLayout(typename, dtype, tuple(self.constants), tuple(self.found))
 
 
 def fixed_layout(
-    fielddefs: Fielddefs, typename: str, strings: Mapping[str, str] | None = None
+    fielddefs: Fielddefs,
+    typename: str,
+    strings: Mapping[str, str] | None = None,
+    *,
+    ros1: bool = False,
 ) -> FixedLayout:
-    """Layout of ``typename`` with constant ``strings`` (path -> value); NotFixedLayout if none."""
-    return _Walker(fielddefs, strings or {}, None).layout(typename)
+    """Layout of ``typename`` with constant ``strings`` (path -> value); NotFixedLayout if none.
+
+    ``ros1=True`` lays out ROS 1 serialisation instead of CDR.
+    """
+    return _Walker(fielddefs, strings or {}, None, ros1).layout(typename)
 
 
 def layout_from_payload(
-    fielddefs: Fielddefs, typename: str, payload: bytes | memoryview
+    fielddefs: Fielddefs, typename: str, payload: bytes | memoryview, *, ros1: bool = False
 ) -> FixedLayout:
     """Layout of ``typename`` taking the string values from one payload (sized to that payload)."""
-    if len(payload) < 4 or bytes(payload[:2]) != CDR_LE_HEADER[:2]:
+    if not ros1 and (len(payload) < 4 or bytes(payload[:2]) != CDR_LE_HEADER[:2]):
         raise NotFixedLayout(f"{typename}: not little-endian CDR")
-    layout = _Walker(fielddefs, None, payload).layout(typename)
+    layout = _Walker(fielddefs, None, payload, ros1).layout(typename)
+    if ros1 and len(payload) != layout.size:
+        raise NotFixedLayout(f"{typename}: payload {len(payload)} bytes, layout {layout.size}")
     if len(payload) != layout.size:
         # Some middlewares pad the payload to a multiple of 4; anything longer is not this layout.
         if len(payload) - layout.size >= 8:

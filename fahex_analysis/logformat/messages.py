@@ -2,9 +2,10 @@
 
 The texts are what ``ros2 bag record`` embeds in MCAP schemas (comments trimmed); the lab's own
 ``fahex_msgs`` are exactly as in ``spec/logs.md``. ``schema_text`` builds the "schema with
-dependencies" (the main definition, then each dependency after a ``====`` line and ``MSG: pkg/Name``),
-and ``parse_schema`` reads such a text back into rosbags field definitions, which is how readers get
-types from the *embedded* schema rather than from these copies.
+dependencies" (the main definition, then each dependency after a ``====`` line and a
+``MSG: pkg/Name`` line), and ``parse_schema`` reads such a text back into rosbags field
+definitions, which is how readers get types from the *embedded* schema rather than from these
+copies.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import re
 from collections.abc import Mapping
 from typing import Any
 
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 # Type names use the ROS 2 long form ``pkg/msg/Name`` everywhere in this project.
 MSG_DEFINITIONS: dict[str, str] = {
@@ -96,8 +97,23 @@ DEFAULT_TOPICS: dict[str, tuple[str, str]] = {
 
 SEPARATOR = "=" * 80
 _PRIMITIVES = frozenset(
-    "bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 string "
-    "wstring".split()
+    [
+        "bool",
+        "byte",
+        "char",
+        "float32",
+        "float64",
+        "int8",
+        "uint8",
+        "int16",
+        "uint16",
+        "int32",
+        "uint32",
+        "int64",
+        "uint64",
+        "string",
+        "wstring",
+    ]
 )
 _FIELD = re.compile(r"^\s*([A-Za-z0-9_/]+)(?:\[[^\]]*\])?\s+[A-Za-z0-9_]+")
 

@@ -35,6 +35,7 @@ def rad_s_from_rpm(rpm: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """rpm (any float type) -> rad/s as float64."""
     return np.asarray(rpm, dtype=np.float64) * (2.0 * np.pi) / 60.0
 
+
 # Header frame ids the lab's recorder and the simulator write (child frame for Odometry).
 FRAME_IDS: dict[str, dict[str, str]] = {
     "pose": {"header.frame_id": "world"},
@@ -99,12 +100,14 @@ def _quat_wxyz(fields: FieldColumns, prefix: str) -> dict[str, npt.NDArray[np.fl
     return {f"q{a}": _f64(fields, f"{prefix}.{a}") for a in _WXYZ}
 
 
-def _vec(fields: FieldColumns, prefix: str, names: tuple[str, ...]) -> dict[str, npt.NDArray[np.float64]]:
+def _vec(
+    fields: FieldColumns, prefix: str, names: tuple[str, ...]
+) -> dict[str, npt.NDArray[np.float64]]:
     return {n: _f64(fields, f"{prefix}.{a}") for n, a in zip(names, _XYZ, strict=True)}
 
 
 def _rotations(q: Mapping[str, npt.NDArray[np.float64]]) -> tuple[Rotation, npt.NDArray[np.bool_]]:
-    """Rotations from scalar-first columns; rows with a zero/non-finite quaternion become identity."""
+    """Rotations from scalar-first columns; a zero/non-finite quaternion becomes identity."""
     xyzw = np.column_stack([q["qx"], q["qy"], q["qz"], q["qw"]])
     norm = np.linalg.norm(xyzw, axis=1) if len(xyzw) else np.zeros(0)
     valid = np.isfinite(norm) & (norm > 0)
@@ -112,7 +115,9 @@ def _rotations(q: Mapping[str, npt.NDArray[np.float64]]) -> tuple[Rotation, npt.
     return Rotation.from_quat(xyzw.reshape(-1, 4)), valid
 
 
-def _rotate(q: Mapping[str, npt.NDArray[np.float64]], v: npt.NDArray[np.float64], inverse: bool) -> npt.NDArray[np.float64]:
+def _rotate(
+    q: Mapping[str, npt.NDArray[np.float64]], v: npt.NDArray[np.float64], inverse: bool
+) -> npt.NDArray[np.float64]:
     """Apply R(q) (body -> world) or its inverse to rows of ``v``; NaN where q is invalid."""
     if len(v) == 0:
         return v.reshape(0, 3)
@@ -128,28 +133,36 @@ def _frame(t_ns: npt.NDArray[np.int64], cols: dict[str, npt.ArrayLike], name: st
     return pd.DataFrame(data, columns=table_columns_ns(name))
 
 
-def pose_from_pose_stamped(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+def pose_from_pose_stamped(
+    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
+) -> pd.DataFrame:
     """pose/setpoint table from geometry_msgs/PoseStamped field columns."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "pose.position", _XYZ)}
     cols.update(_quat_wxyz(fields, "pose.orientation"))
     return _frame(t_ns, cols, name)
 
 
-def pose_from_transform_stamped(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+def pose_from_transform_stamped(
+    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
+) -> pd.DataFrame:
     """pose table from geometry_msgs/TransformStamped field columns."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "transform.translation", _XYZ)}
     cols.update(_quat_wxyz(fields, "transform.rotation"))
     return _frame(t_ns, cols, name)
 
 
-def pose_from_odometry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+def pose_from_odometry(
+    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
+) -> pd.DataFrame:
     """pose table from nav_msgs/Odometry field columns (pose part only)."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "pose.pose.position", _XYZ)}
     cols.update(_quat_wxyz(fields, "pose.pose.orientation"))
     return _frame(t_ns, cols, name)
 
 
-def state_from_odometry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+def state_from_odometry(
+    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
+) -> pd.DataFrame:
     """state/sim_state table from nav_msgs/Odometry; twist.linear rotated body -> world."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "pose.pose.position", _XYZ)}
     q = _quat_wxyz(fields, "pose.pose.orientation")
@@ -168,7 +181,9 @@ def imu_from_imu(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -
     return _frame(t_ns, cols, name)
 
 
-def esc_from_esc_telemetry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+def esc_from_esc_telemetry(
+    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
+) -> pd.DataFrame:
     """Long-form esc table (rotor 1..6 per message) from fahex_msgs/EscTelemetry; rpm -> rad/s."""
     n = len(t_ns)
 
@@ -210,7 +225,9 @@ def events_from_event(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: s
     return _frame(t_ns, cols, name)
 
 
-def wrench_from_wrench_stamped(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+def wrench_from_wrench_stamped(
+    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
+) -> pd.DataFrame:
     """sim_wrench table from geometry_msgs/WrenchStamped (body frame force and torque)."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "wrench.force", ("fx", "fy", "fz"))}
     cols.update(_vec(fields, "wrench.torque", ("mx", "my", "mz")))
@@ -239,9 +256,9 @@ CONVERTERS: dict[tuple[str, str], Converter] = {
 # Tables -> messages (the writer's direction, for the types of messages.DEFAULT_TOPICS)
 
 
-def fields_from_table(name: str, df: pd.DataFrame, stamp_ns: npt.NDArray[np.int64]) -> tuple[
-    dict[str, npt.NDArray[np.generic]], npt.NDArray[np.int64]
-]:
+def fields_from_table(
+    name: str, df: pd.DataFrame, stamp_ns: npt.NDArray[np.int64]
+) -> tuple[dict[str, npt.NDArray[np.generic]], npt.NDArray[np.int64]]:
     """Field columns of the messages that carry table ``name``, and their stamps (int64 ns).
 
     ``stamp_ns`` holds one stamp per table row. The esc table (long form) becomes one message per
@@ -298,13 +315,15 @@ def fields_from_table(name: str, df: pd.DataFrame, stamp_ns: npt.NDArray[np.int6
     return f, stamp_ns
 
 
-def _esc_fields(df: pd.DataFrame, stamp_ns: npt.NDArray[np.int64]) -> tuple[
-    dict[str, npt.NDArray[np.generic]], npt.NDArray[np.int64]
-]:
+def _esc_fields(
+    df: pd.DataFrame, stamp_ns: npt.NDArray[np.int64]
+) -> tuple[dict[str, npt.NDArray[np.generic]], npt.NDArray[np.int64]]:
     stamps, inverse = np.unique(stamp_ns, return_inverse=True)
     rotor = df["rotor"].to_numpy(dtype=np.int64)
     if len(rotor) and (rotor.min() < 1 or rotor.max() > N_ROTORS):
-        raise ValueError(f"esc rotor numbers must be 1..{N_ROTORS}, got {rotor.min()}..{rotor.max()}")
+        raise ValueError(
+            f"esc rotor numbers must be 1..{N_ROTORS}, got {rotor.min()}..{rotor.max()}"
+        )
     f: dict[str, npt.NDArray[np.generic]] = {}
     for field, column in (
         ("rpm", "speed"),

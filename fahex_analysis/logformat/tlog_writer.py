@@ -72,8 +72,13 @@ def _records_imu(
             int(t_fc_us[i]),
             *(float(v) for v in acc[i]),
             *(float(v) for v in gyro[i]),
-            0.0, 0.0, 0.0,  # magnetometer: not simulated
-            0.0, 0.0, 0.0, 0.0,
+            0.0,
+            0.0,
+            0.0,  # magnetometer: not simulated
+            0.0,
+            0.0,
+            0.0,
+            0.0,
             0b111111,  # fields_updated: accelerometer and gyroscope
         )
         out.append((int(t_ns[i]) + LINK_DELAY_NS, 0, msg, mav))
@@ -90,30 +95,41 @@ def _records_pose(
     out = []
     for i in range(len(pose)):
         msg = mav.att_pos_mocap_encode(
-            int(t_fc_us[i]), [float(v) for v in q[i]], float(p[i, 0]), float(p[i, 1]), float(p[i, 2])
+            int(t_fc_us[i]),
+            [float(v) for v in q[i]],
+            float(p[i, 0]),
+            float(p[i, 1]),
+            float(p[i, 2]),
         )
         out.append((int(t_ns[i]) + LINK_DELAY_NS, 1, msg, mav))
     return out
 
 
-def _records_esc(
-    mav: mavlink2.MAVLink, esc: pd.DataFrame, start_ns: int
-) -> list[_Record]:
+def _records_esc(mav: mavlink2.MAVLink, esc: pd.DataFrame, start_ns: int) -> list[_Record]:
     """ESC_TELEMETRY_1_TO_4 and _5_TO_8 per sample; these messages carry no stamp of their own."""
     wide = esc.pivot_table(
-        index="t", columns="rotor", values=["speed", "voltage", "current", "temperature"],
-        aggfunc="first", dropna=False,
+        index="t",
+        columns="rotor",
+        values=["speed", "voltage", "current", "temperature"],
+        aggfunc="first",
+        dropna=False,
     )
     t_ns = start_ns + np.round(wide.index.to_numpy(dtype=np.float64) * 1e9).astype(np.int64)
 
     def block(field: str, first: int) -> np.ndarray:
-        cols = [wide[(field, r)].to_numpy(np.float64) if (field, r) in wide.columns
-                else np.zeros(len(wide)) for r in range(first, first + 4)]
+        cols = [
+            wide[(field, r)].to_numpy(np.float64)
+            if (field, r) in wide.columns
+            else np.zeros(len(wide))
+            for r in range(first, first + 4)
+        ]
         return np.stack(cols, axis=1)
 
     out = []
-    for first, encode, order in ((1, mav.esc_telemetry_1_to_4_encode, 2),
-                                 (5, mav.esc_telemetry_5_to_8_encode, 3)):
+    for first, encode, order in (
+        (1, mav.esc_telemetry_1_to_4_encode, 2),
+        (5, mav.esc_telemetry_5_to_8_encode, 3),
+    ):
         rotors = [r for r in range(first, first + 4) if ("speed", r) in wide.columns]
         if not rotors:
             continue
@@ -125,8 +141,12 @@ def _records_esc(
         for i in range(len(wide)):
             count = [(i + 1) % 65536 if present[k] else 0 for k in range(4)]
             msg = encode(
-                [int(v) for v in temp[i]], _u16(volt[i]), _u16(curr[i]), [0, 0, 0, 0],
-                _u16(rpm[i]), count,
+                [int(v) for v in temp[i]],
+                _u16(volt[i]),
+                _u16(curr[i]),
+                [0, 0, 0, 0],
+                _u16(rpm[i]),
+                count,
             )
             out.append((int(t_ns[i]) + LINK_DELAY_NS, order, msg, mav))
     return out
@@ -183,7 +203,9 @@ def write_run_tlog(
         if name in tables and len(tables[name]):
             stamps += [int(v) for v in _companion_ns(tables[name], start_ns)[[0, -1]]]
     if stamps:
-        records += _records_timesync(fc, companion, clock, min(stamps), max(stamps), timesync_rate_hz)
+        records += _records_timesync(
+            fc, companion, clock, min(stamps), max(stamps), timesync_rate_hz
+        )
     # Packed in arrival order so each sender's sequence numbers run without gaps.
     records.sort(key=lambda r: (r[0], r[1]))
     tmp = path.with_name(path.name + ".part")

@@ -1,0 +1,152 @@
+"""Benchmark MCAP ingest: this project's reader vs rosbags, mcap_ros2 and a raw record walk.
+
+Writes a 60 s log at the spec rates (250 Hz pose, 500 Hz imu/esc/odometry/controller, plus
+simulator ground truth) with ``write_run_mcap``, then measures messages per second of each way
+of reading it, in one process, and peak memory (tracemalloc) of ``read_ros_log``.
+Run: ``python benchmarks/bench_ingest_mcap.py [--seconds 60]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+import tracemalloc
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from fahex_analysis.flightlog import Provenance, RunId
+from fahex_analysis.ingest.ros_reader import read_ros_log
+from fahex_analysis.ingest.topics import TopicMap
+from fahex_analysis.logformat.mcap_writer import write_run_mcap
+from fahex_analysis.logformat.messages import parse_schema
+from fahex_analysis.logformat.samples import random_run_tables
+
+FIXED = (
+    "/vrpn_mocap/fahex/pose",
+    "/fahex/imu",
+    "/fahex/esc",
+    "/fahex/odometry",
+    "/fahex/controller",
+)
+
+
+def _best(fn: Callable[[], int], repeat: int) -> tuple[float, int]:
+    best = float("inf")
+    n = 0
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        n = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, n
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args(argv)
+
+    tables = random_run_tables(np.random.default_rng(0), args.seconds)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "exp1_geo_nominal_run01.mcap"
+        t_write, _ = _best(
+            lambda: (
+                write_run_mcap(
+                    path,
+                    tables,
+                    run=RunId("exp1", "geo", "nominal", 1),
+                    metadata={},
+                    start_ns=1_700_000_000_000_000_000,
+                )
+                or 0
+            ),
+            args.repeat,
+        )
+        size = path.stat().st_size
+
+        def ours(fixed_only: bool = False) -> int:
+            prov = Provenance()
+            read_ros_log(path, TopicMap(), prov)
+            return sum(n for t, n in prov.message_counts.items() if t in FIXED or not fixed_only)
+
+        def raw() -> int:
+            with open(path, "rb") as fh:
+                return sum(1 for _ in make_reader(fh).iter_messages(log_time_order=False))
+
+        # Payloads of the fixed-layout topics, read once: the per-message decoders are timed on
+        # decoding alone (their container iteration would cost the "raw" row on top).
+        with open(path, "rb") as fh:
+            preloaded = [
+                (schema.name, schema.data.decode(), message.data)
+                for schema, _channel, message in make_reader(fh).iter_messages(
+                    topics=list(FIXED), log_time_order=False
+                )
+            ]
+
+        def fixed_only_iter(decode: Callable[[str, str, bytes], object]) -> int:
+            for name, text, data in preloaded:
+                decode(name, text, data)
+            return len(preloaded)
+
+        stores: dict[str, object] = {}
+
+        def rosbags_decode(name: str, text: str, data: bytes) -> object:
+            if name not in stores:
+                from rosbags.typesys import Stores, get_typestore
+
+                store = get_typestore(Stores.EMPTY)
+                store.register(parse_schema(name, text))
+                stores[name] = store
+            return stores[name].deserialize_cdr(data, name)  # type: ignore[attr-defined]
+
+        factory = DecoderFactory()
+        decoders: dict[str, Callable[[bytes], object]] = {}
+
+        def mcap_ros2_decode(name: str, text: str, data: bytes) -> object:
+            if name not in decoders:
+                with open(path, "rb") as fh:
+                    summary = make_reader(fh).get_summary()
+                assert summary is not None
+                schema = next(s for s in summary.schemas.values() if s.name == name)
+                decoder = factory.decoder_for("cdr", schema)
+                assert decoder is not None
+                decoders[name] = decoder
+            return decoders[name](data)
+
+        results = [
+            ("read_ros_log (all topics -> tables)", *_best(ours, args.repeat)),
+            ("raw record iteration (mcap reader)", *_best(raw, args.repeat)),
+            (
+                "rosbags deserialize_cdr (fixed, decode only)",
+                *_best(lambda: fixed_only_iter(rosbags_decode), 1),
+            ),
+            (
+                "mcap_ros2 decoder (fixed, decode only)",
+                *_best(lambda: fixed_only_iter(mcap_ros2_decode), 1),
+            ),
+        ]
+        tracemalloc.start()
+        ours()
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+
+    rosbags_rate = results[2][2] / results[2][1]
+    print(
+        f"log: {args.seconds:.0f} s, {results[0][2]} messages, file {size / 1e6:.1f} MB, "
+        f"written in {t_write:.3f} s ({results[0][2] / t_write / 1e3:.0f} k msg/s)"
+    )
+    print(f"{'method':<46} {'messages':>9} {'time s':>8} {'k msg/s':>9} {'x rosbags':>10}")
+    for name, seconds, n in results:
+        rate = n / seconds
+        print(f"{name:<46} {n:>9} {seconds:>8.3f} {rate / 1e3:>9.0f} {rate / rosbags_rate:>10.1f}")
+    print(f"read_ros_log peak traced memory: {peak / 1e6:.1f} MB ({peak / size:.1f} x file size)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

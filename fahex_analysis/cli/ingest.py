@@ -1,0 +1,254 @@
+"""``fahex-ingest LOG… --out DIR``: logs → tidy tables (Parquet) with a summary of what was found.
+
+Files that share a stem (``exp2_indi_nominal_run01.mcap`` + ``.tlog``) are one run and are merged.
+Each run is written to ``DIR/<run-stem>/<table>.parquet`` + ``provenance.json``. By default a run
+must have every table replay needs (pose, imu, esc, state, setpoint); ``--allow-missing`` accepts
+foreign logs that lack some and lists what is missing in the summary instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from collections.abc import Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import NamedTuple, TextIO
+
+import numpy as np
+
+from fahex_analysis.errors import FahexError
+from fahex_analysis.flightlog import REQUIRED_TABLES, FlightLog
+
+PROG = "fahex-ingest"
+
+
+class RunJob(NamedTuple):
+    """One run to ingest: its files (primary first as given) and options."""
+
+    stem: str
+    paths: tuple[Path, ...]
+    out: Path
+    topic_map: Path | None
+    cache_dir: Path | None
+    use_cache: bool
+    allow_missing: bool
+
+
+class RunResult(NamedTuple):
+    """What a worker sends back: the summary text, or the one-line error."""
+
+    stem: str
+    summary: str | None
+    error: str | None
+
+
+def group_runs(paths: Sequence[Path]) -> dict[str, list[Path]]:
+    """Files grouped by stem (name without its last suffix), in command-line order."""
+    groups: dict[str, list[Path]] = {}
+    for path in paths:
+        stem = path.name if path.is_dir() else path.stem
+        groups.setdefault(stem, []).append(path)
+    return groups
+
+
+def _rate_hz(t: np.ndarray) -> float:
+    if t.size < 2:
+        return float("nan")
+    dt = np.diff(np.unique(t))
+    return float(1.0 / np.median(dt)) if dt.size else float("nan")
+
+
+def summarize(flightlog: FlightLog, stem: str) -> str:
+    """Human-readable summary: run, topics, per-table counts/rates/gaps, clocks, warnings."""
+    prov = flightlog.provenance
+    lines = [f"{stem}: run {flightlog.run.stem if flightlog.run else 'unknown'}"]
+    for source in prov.sources:
+        lines.append(f"  source {source['path']} ({source['format']}, {source['size']} bytes)")
+    if prov.message_counts:
+        topics = ", ".join(f"{k} {v}" for k, v in sorted(prov.message_counts.items()))
+        lines.append(f"  topics: {topics}")
+    for name in sorted(flightlog.tables):
+        frame = flightlog.tables[name]
+        t = frame["t"].to_numpy(np.float64)
+        if name == "esc" and "rotor" in frame.columns:
+            rotors = sorted(int(r) for r in frame["rotor"].unique())
+            first = frame[frame["rotor"] == rotors[0]]["t"].to_numpy(np.float64) if rotors else t
+            rate, extra = _rate_hz(first), f", rotors {rotors[0]}..{rotors[-1]}" if rotors else ""
+        else:
+            rate, extra = _rate_hz(t), ""
+        span = float(t.max() - t.min()) if t.size else 0.0
+        gaps = prov.repairs.get(f"{name}.gaps", 0)
+        lines.append(
+            f"  {name:<11} {len(frame):>8} rows  {rate:8.1f} Hz  {span:8.2f} s  gaps {gaps}{extra}"
+        )
+    missing = [t for t in REQUIRED_TABLES if t not in flightlog.tables]
+    if missing:
+        lines.append(f"  missing: {', '.join(missing)}")
+    for key, rec in sorted(prov.clock_offsets.items()):
+        if "latency_s" in rec:
+            lines.append(
+                f"  clock {key}: {rec['latency_s'] * 1e3:.2f} ± {rec['latency_std_s'] * 1e3:.2f} ms"
+            )
+        else:
+            method = prov.metadata.get(f"clock.{key}", "?")
+            lines.append(
+                f"  clock {key}: {method}, offset ±{rec['offset_std_s'] * 1e3:.3f} ms, "
+                f"drift {rec['drift_ppm']:.2f} ppm"
+            )
+    lines.extend(f"  warning: {w}" for w in prov.warnings)
+    return "\n".join(lines)
+
+
+def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
+    """Ingest one run and write it (runs in a worker process with ``--jobs``).
+
+    User errors come back as a one-line ``RunResult.error``; with ``catch=False`` they propagate.
+    """
+    from fahex_analysis.ingest.load import load_flightlog, save_flightlog
+    from fahex_analysis.ingest.topics import load_topic_map
+
+    try:
+        flightlog = load_flightlog(
+            list(job.paths),
+            topic_map=load_topic_map(job.topic_map),
+            cache_dir=job.cache_dir,
+            use_cache=job.use_cache,
+            required=() if job.allow_missing else REQUIRED_TABLES,
+        )
+        stem = flightlog.run.stem if flightlog.run is not None else job.stem
+        save_flightlog(flightlog, job.out / stem)
+    except FahexError as exc:
+        if not catch:
+            raise
+        text = str(exc)
+        # LogFormatError / MissingSignalError already start with the file; others get the run.
+        if not any(text.startswith(str(p)) for p in job.paths):
+            text = f"{job.paths[0]}: {text}"
+        return RunResult(job.stem, None, text)
+    return RunResult(stem, summarize(flightlog, stem), None)
+
+
+class Progress:
+    """A one-line progress bar on a stream (redrawn in place on a terminal)."""
+
+    def __init__(self, total: int, stream: TextIO, width: int = 30) -> None:
+        self.total, self.done, self.stream, self.width = total, 0, stream, width
+        self.tty = stream.isatty()
+
+    def step(self, label: str) -> None:
+        """Count one finished item and redraw."""
+        self.done += 1
+        filled = self.width * self.done // max(self.total, 1)
+        bar = "#" * filled + "." * (self.width - filled)
+        text = f"[{bar}] {self.done}/{self.total} {label}"
+        if self.tty:
+            self.stream.write("\r" + text + ("\n" if self.done == self.total else ""))
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of fahex-ingest."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "logs",
+        nargs="+",
+        type=Path,
+        metavar="LOG",
+        help="log files or ROS 2 bag folders; files sharing a stem form one run",
+    )
+    parser.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        metavar="DIR",
+        help="output folder: DIR/<run-stem>/<table>.parquet + provenance.json",
+    )
+    parser.add_argument(
+        "--topic-map",
+        type=Path,
+        metavar="FILE",
+        help="TOML file with a [topics] table renaming the default topics",
+    )
+    parser.add_argument("--no-cache", action="store_true", help="ignore and do not fill the cache")
+    parser.add_argument(
+        "--cache-dir",
+        type=Path,
+        metavar="DIR",
+        help="cache folder (default ~/.cache/fahex-analysis/ingest)",
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=1, metavar="N", help="ingest N runs in parallel (processes)"
+    )
+    parser.add_argument(
+        "--allow-missing",
+        action="store_true",
+        help="accept logs lacking required tables (foreign logs); report them",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    return parser
+
+
+def _run_all(jobs: list[RunJob], n_jobs: int, err: TextIO, debug: bool) -> list[RunResult]:
+    progress = Progress(len(jobs), err) if len(jobs) > 1 or n_jobs > 1 else None
+    results: list[RunResult] = []
+    if n_jobs <= 1 or len(jobs) <= 1 or debug:
+        for job in jobs:
+            results.append(ingest_run(job, catch=not debug))
+            if progress:
+                progress.step(job.stem)
+        return results
+    with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs))) as pool:
+        futures: dict[Future[RunResult], RunJob] = {pool.submit(ingest_run, j): j for j in jobs}
+        for future in as_completed(futures):
+            results.append(future.result())
+            if progress:
+                progress.step(futures[future].stem)
+    order = {j.stem: i for i, j in enumerate(jobs)}
+    return sorted(results, key=lambda r: order.get(r.stem, len(order)))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns 0, or 2 when any log could not be ingested."""
+    args = build_parser().parse_args(argv)
+    if args.jobs < 1:
+        print(f"{PROG}: --jobs must be at least 1, got {args.jobs}", file=sys.stderr)
+        return 2
+    jobs = [
+        RunJob(
+            stem,
+            tuple(paths),
+            args.out,
+            args.topic_map,
+            args.cache_dir,
+            not args.no_cache,
+            args.allow_missing,
+        )
+        for stem, paths in group_runs(args.logs).items()
+    ]
+    try:
+        from fahex_analysis.ingest.topics import load_topic_map
+
+        load_topic_map(args.topic_map)  # fail once, before any worker starts
+        # --debug runs in this process and stops at the first error, with its traceback.
+        results = _run_all(jobs, args.jobs, sys.stderr, args.debug)
+    except FahexError as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 2
+    failed = False
+    for result in results:
+        if result.error is not None:
+            failed = True
+            print(f"{PROG}: {result.error}", file=sys.stderr)
+        elif result.summary is not None:
+            print(result.summary)
+    return 2 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""``fahex-sim``: fly experiments in the digital twin and write the lab's logs.
+
+Examples::
+
+    fahex-sim exp2 --runs 10 --out logs/exp2          # one experiment, both controllers
+    fahex-sim campaign --runs 10 --out logs --jobs 2  # all five → logs/exp1 … logs/exp5
+    fahex-sim exp1 --conditions cf0.5 --controllers indi --runs 3 --seed 7 --out logs/exp1
+    fahex-sim campaign --runs 2 --duration-scale 0.3 --out logs   # a quick CI-sized campaign
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from fahex_analysis.cli.common import run_command
+from fahex_analysis.errors import ConfigError
+from fahex_analysis.flightlog import CONTROLLERS, EXPERIMENTS
+from fahex_analysis.progress import Progress
+from fahex_analysis.sim.campaign import CampaignPlan, fly_campaign, plan_runs
+from fahex_analysis.sim.runner import RunSummary
+
+PROG = "fahex-sim"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Fly the experiments closed-loop in simulation and write one MCAP per run "
+        "(exp<N>_<controller>_<condition>_run<NN>.mcap).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("Examples::", 1)[1] if __doc__ else None,
+    )
+    parser.add_argument(
+        "what", help=f"an experiment ({', '.join(EXPERIMENTS)}) or 'campaign' (all five)"
+    )
+    parser.add_argument(
+        "--runs", type=int, default=10, help="runs per controller and condition (default 10)"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="output folder (campaign: one sub-folder per experiment)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="campaign seed; each run's seed derives from it and the run's name (default 0)",
+    )
+    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument(
+        "--controllers", default=",".join(CONTROLLERS), help="comma list of geo,indi (default both)"
+    )
+    parser.add_argument(
+        "--conditions",
+        default=None,
+        help="comma list of conditions (default: all of the experiment)",
+    )
+    parser.add_argument(
+        "--duration-scale",
+        type=float,
+        default=1.0,
+        help="scale every hold of the schedule, e.g. 0.3 for quick tests (default 1)",
+    )
+    parser.add_argument(
+        "--tlog",
+        action="store_true",
+        help="also write a MAVLink .tlog of the flight-controller side (own clock)",
+    )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="vehicle/simulator TOML (default: the shipped data/vehicle/fahex.toml)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar, no per-run lines")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    return parser
+
+
+def _split(value: str | None) -> list[str] | None:
+    return None if value is None else [v.strip() for v in value.split(",") if v.strip()]
+
+
+def _body(args: argparse.Namespace) -> int:
+    if args.what == "campaign":
+        experiments = list(EXPERIMENTS)
+    elif args.what in EXPERIMENTS:
+        experiments = [args.what]
+    else:
+        raise ConfigError(
+            f"unknown experiment '{args.what}'; "
+            f"expected one of {', '.join(EXPERIMENTS)} or campaign"
+        )
+    if args.runs < 1:
+        raise ConfigError(f"--runs must be ≥ 1, got {args.runs}")
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs must be ≥ 1, got {args.jobs}")
+    conditions = _split(args.conditions)
+    if conditions is not None and len(experiments) > 1:
+        raise ConfigError("--conditions applies to a single experiment, not to a campaign")
+    specs = plan_runs(
+        experiments,
+        runs=args.runs,
+        base_seed=args.seed,
+        controllers=_split(args.controllers) or list(CONTROLLERS),
+        conditions=conditions,
+        duration_scale=args.duration_scale,
+    )
+    plan = CampaignPlan(
+        specs, args.out, per_experiment_dirs=len(experiments) > 1, write_tlog=args.tlog
+    )
+    progress = Progress(len(specs), f"{PROG}: flying {len(specs)} runs", enabled=not args.quiet)
+
+    def done(summaries: list[RunSummary], n: int) -> None:
+        if not args.quiet:
+            for s in summaries:
+                print(s.line(), flush=True)
+        progress.advance(n)
+
+    start = time.monotonic()
+    summaries = fly_campaign(plan, jobs=args.jobs, config_path=args.config, on_batch_done=done)
+    diverged = [s.stem for s in summaries if s.diverged]
+    sim_s = sum(s.duration_s for s in summaries)
+    wall = time.monotonic() - start
+    print(
+        f"{PROG}: {len(summaries)} runs, {sim_s:.0f} simulated s in {wall:.1f} s "
+        f"({sim_s / max(wall, 1e-9):.0f}× real time), logs in {args.out}"
+        + (f"; DIVERGED: {', '.join(diverged)}" if diverged else ""),
+        file=sys.stderr,
+    )
+    return 1 if diverged else 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``fahex-sim``."""
+    return run_command(PROG, build_parser(), _body, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,90 @@
+"""Simulator parameters: sensors, estimator, disturbances, integration. Defaults are the spec's
+*assumed* values (platform.md, experiments.md); a ``[sim]`` table in the vehicle TOML overrides any
+field by name (e.g. ``[sim] imu_accel_noise_density = 1e-4``)."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+from fahex_analysis.errors import ConfigError
+from fahex_analysis.vehicle import default_config_path
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Everything the digital twin needs beyond the vehicle config."""
+
+    physics_rate_hz: float = 1000.0  # RK4 step rate; all sensor/controller rates divide it
+    imu_rate_hz: float = 500.0
+    vicon_rate_hz: float = 250.0
+    esc_rate_hz: float = 500.0
+    # IMU (Kakute H7 class MEMS): white noise densities, bias, bias random walk, vibration
+    imu_accel_noise_density: float = 70e-6 * 9.81  # m/s²/√Hz (70 µg/√Hz)
+    imu_gyro_noise_density: float = 0.003 * 3.141592653589793 / 180.0  # rad/s/√Hz
+    imu_accel_bias_sigma: float = 0.02  # m/s², initial bias per axis
+    imu_gyro_bias_sigma: float = 0.002  # rad/s
+    imu_accel_bias_walk: float = 2e-4  # m/s² per √s
+    imu_gyro_bias_walk: float = 2e-5  # rad/s per √s
+    vibration_accel: float = 0.8  # m/s² per rotor at hover speed (∝ speed²), rotor frequency
+    vibration_gyro: float = 0.02  # rad/s per rotor at hover speed
+    # ESC telemetry
+    esc_delay_ms: int = 2
+    esc_rpm_quantum: float = 10.0  # RPM resolution
+    esc_voltage: float = 16.8  # V, 4S pack (reported, not used by the controllers)
+    # Vicon
+    vicon_latency_ms: int = 4
+    vicon_position_sigma: float = 0.0002  # m
+    vicon_attitude_sigma: float = 0.0009  # rad (≈ 0.05°)
+    # Estimator (fixed-gain Kalman / complementary filter on the companion computer)
+    est_position_gain: float = 10.0  # 1/s
+    est_velocity_gain: float = 40.0  # 1/s²
+    est_attitude_gain: float = 5.0  # 1/s
+    # Initial offsets per run (seeded)
+    init_position_sigma: float = 0.02  # m
+    init_attitude_sigma_deg: float = 1.0
+    # Experiment 2 load
+    load_force: float = 4.905  # N, 0.5 kg × g, horizontal towards the rear (world −x)
+    load_hook_below_m: float = 0.13  # m below the rear arm
+    load_takeup_w: float = 30.0  # rad/s, string take-up natural frequency
+    load_takeup_zeta: float = 0.35
+    load_release_tau: float = 0.04  # s, string goes slack
+    # Experiment 3 gust: a horizontal jet from a fan, with turbulence, and a drag plate
+    fan_position: tuple[float, float, float] = (1.0, -2.0, 1.0)
+    fan_direction: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    jet_speed: float = 3.0  # m/s at the vehicle's path (2 m from the fan)
+    jet_width: float = 0.4  # m, Gaussian half-width of the jet
+    jet_decay_length: float = 2.0  # m, speed ∝ 1 / (1 + d / L)
+    turbulence_intensity: float = 0.3  # std / mean
+    turbulence_time_constant: float = 0.15  # s
+    plate_drag: tuple[float, float, float] = (0.25, 0.25, 0.5)  # N/(m/s)², added in the gust case
+    plate_offset_below_m: float = 0.15  # the plate hangs under the vehicle
+    gust_event_fraction: float = 0.3  # gust_on/off when the wind exceeds this share of jet_speed
+    air_density: float = 1.2  # kg/m³ (folded into the drag coefficients; kept for reference)
+
+    def divisor(self, rate_hz: float) -> int:
+        """Physics steps per period of ``rate_hz`` (must be an integer)."""
+        ratio = self.physics_rate_hz / rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(
+                f"rate {rate_hz} Hz does not divide the physics rate {self.physics_rate_hz} Hz"
+            )
+        return round(ratio)
+
+
+def load_sim_params(path: Path | None = None) -> SimParams:
+    """Defaults, overridden by the ``[sim]`` table of the vehicle TOML when present."""
+    path = default_config_path() if path is None else Path(path)
+    try:
+        raw = tomllib.loads(path.read_text()).get("sim", {})
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read simulator parameters: {exc}") from exc
+    known = {f.name: f for f in fields(SimParams)}
+    unknown = sorted(set(raw) - set(known))
+    if unknown:
+        raise ConfigError(f"{path}: unknown [sim] keys: {', '.join(unknown)}")
+    values: dict[str, object] = {}
+    for key, value in raw.items():
+        values[key] = tuple(value) if isinstance(value, list) else value
+    return replace(SimParams(), **values)  # type: ignore[arg-type]

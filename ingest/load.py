@@ -1,0 +1,485 @@
+"""Turn the log file(s) of one run into a FlightLog: detect, read, clean, align, merge, cache.
+
+The files of one run (e.g. ``exp2_indi_nominal_run01.mcap`` + ``.tlog``) are merged: the first
+companion-computer log (MCAP, ROS 1/2 bag) is the *primary*, its clock is the run's clock, and its
+tables win; tables only another file has are mapped onto the primary clock (TIMESYNC, else
+angular-rate cross-correlation; see ``clock``) and added. The clock origin is the earliest stamp
+of the primary's tables; ``t = (t_ns − origin_ns) / 1e9`` is computed from int64 differences so
+simulator stamps round-trip exactly.
+
+Run identity, first found wins: the MCAP ``fahex_run`` metadata (``provenance.metadata``), the file
+name (``exp1_geo_cf0.5_run03.mcap``), a manifest next to the logs. A manifest is either
+``manifest.toml`` with ``[[run]]`` tables (``file``, ``experiment``, ``controller``, ``condition``,
+``run``) or ``manifest.csv`` with those five columns; ``file`` matches a file name or its stem.
+
+Cache: ``<cache_dir>/<key>/`` holds every table as Parquet plus ``provenance.json``; the key is the
+sha256 of the input files' contents, the topic map, the required tables and ``INGEST_VERSION``,
+so a changed log, map or ingest version never hits a stale entry. Entries are written to a
+temporary folder and renamed into place. Input logs are only ever opened read-only.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from fahex_analysis.ingest import clock
+from fahex_analysis.ingest.detect import ROS_FORMATS, LogFormat, detect_format
+from fahex_analysis.ingest.timeline import clean_table
+from fahex_analysis.ingest.topics import TopicMap
+
+from fahex_analysis.errors import ConfigError, LogFormatError, MissingSignalError
+from fahex_analysis.flightlog import (
+    CONDITIONS,
+    CONTROLLERS,
+    EXPERIMENTS,
+    REQUIRED_TABLES,
+    TABLE_COLUMNS,
+    FlightLog,
+    Provenance,
+    RunId,
+)
+
+INGEST_VERSION = "1"
+SAVED_FORMAT = "fahex-flightlog"
+SAVED_VERSION = 1
+PROVENANCE_FILE = "provenance.json"
+# Reader-internal tables that feed the clock mapping but are not part of a FlightLog.
+_INTERNAL_TABLES = frozenset({"timesync"})
+_HASH_BLOCK = 1 << 20
+
+
+# --------------------------------------------------------------------------- sources
+
+
+@dataclasses.dataclass(frozen=True)
+class Source:
+    """One input log: where it is, what it is, and its content hash."""
+
+    path: Path
+    format: LogFormat
+    size: int
+    sha256: str
+
+    def record(self) -> dict[str, Any]:
+        """The ``Provenance.sources`` entry."""
+        return {
+            "path": str(self.path),
+            "size": self.size,
+            "sha256": self.sha256,
+            "format": str(self.format),
+        }
+
+
+def _hash_file(path: Path, digest: Any) -> int:
+    size = 0
+    with path.open("rb") as stream:
+        while block := stream.read(_HASH_BLOCK):
+            digest.update(block)
+            size += len(block)
+    return size
+
+
+def _source(path: Path) -> Source:
+    """Detect and hash ``path`` (a bare .db3 becomes its bag folder)."""
+    fmt = detect_format(path)
+    if fmt is LogFormat.SQLITE:
+        if not (path.parent / "metadata.yaml").is_file():
+            raise LogFormatError(
+                path, "SQLite file without metadata.yaml beside it; pass the ROS 2 bag folder"
+            )
+        path, fmt = path.parent, LogFormat.ROS2
+    digest = hashlib.sha256()
+    if path.is_dir():
+        size = 0
+        for member in sorted(p for p in path.rglob("*") if p.is_file()):
+            digest.update(str(member.relative_to(path)).encode() + b"\0")
+            size += _hash_file(member, digest)
+    else:
+        size = _hash_file(path, digest)
+    if size == 0:
+        raise LogFormatError(path, "file is empty")
+    return Source(path=path, format=fmt, size=size, sha256=digest.hexdigest())
+
+
+def _read_source(
+    source: Source, topic_map: TopicMap, provenance: Provenance
+) -> dict[str, pd.DataFrame]:
+    """The reader's tables (``t_ns`` on the source's clock) for one source."""
+    if source.format in ROS_FORMATS:
+        from fahex_analysis.ingest.ros_reader import read_ros_log
+
+        return read_ros_log(source.path, topic_map, provenance, required=())
+    if source.format is LogFormat.TLOG:
+        from fahex_analysis.ingest.mavlink_reader import read_tlog
+
+        return read_tlog(source.path, provenance)
+    if source.format is LogFormat.DATAFLASH:
+        from fahex_analysis.ingest.mavlink_reader import read_dataflash
+
+        return read_dataflash(source.path, provenance)
+    if source.format is LogFormat.ULOG:
+        from fahex_analysis.ingest.ulog_reader import read_ulog
+
+        return read_ulog(source.path, provenance)
+    raise LogFormatError(source.path, f"no reader for format '{source.format}'")
+
+
+# --------------------------------------------------------------------------- cache
+
+
+def default_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/fahex-analysis/ingest`` (``~/.cache/...`` when unset)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "fahex-analysis" / "ingest"
+
+
+def cache_key(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[str]) -> str:
+    """Hex key of an ingest result: input contents, topic map, required tables, ingest version."""
+    payload = json.dumps(
+        {
+            "ingest_version": INGEST_VERSION,
+            "sources": [[str(s.format), s.sha256] for s in sources],
+            "topic_map": dict(topic_map),
+            "required": list(required),
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def _replace_dir(tmp: Path, target: Path) -> None:
+    """Move the finished folder ``tmp`` to ``target``, replacing an older ``target``."""
+    if target.exists():
+        trash = target.with_name(f".{target.name}.old-{os.getpid()}")
+        os.replace(target, trash)
+        os.replace(tmp, target)
+        shutil.rmtree(trash, ignore_errors=True)
+    else:
+        os.replace(tmp, target)
+
+
+def _provenance_json(flightlog: FlightLog) -> dict[str, Any]:
+    return {
+        "format": SAVED_FORMAT,
+        "version": SAVED_VERSION,
+        "run": None if flightlog.run is None else dataclasses.asdict(flightlog.run),
+        "tables": sorted(flightlog.tables),
+        "provenance": dataclasses.asdict(flightlog.provenance),
+    }
+
+
+def save_flightlog(flightlog: FlightLog, out_dir: Path) -> Path:
+    """Write ``<table>.parquet`` per table and ``provenance.json`` into ``out_dir``, atomically."""
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    try:
+        for name, frame in flightlog.tables.items():
+            frame.to_parquet(tmp / f"{name}.parquet", index=False, engine="pyarrow")
+        with (tmp / PROVENANCE_FILE).open("w", encoding="utf-8") as stream:
+            json.dump(_provenance_json(flightlog), stream, indent=1, sort_keys=True)
+        _replace_dir(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def read_saved_flightlog(directory: Path) -> FlightLog:
+    """A FlightLog written by ``save_flightlog`` (LogFormatError when the folder is not one)."""
+    directory = Path(directory)
+    meta_path = directory / PROVENANCE_FILE
+    try:
+        with meta_path.open(encoding="utf-8") as stream:
+            meta = json.load(stream)
+    except FileNotFoundError as exc:
+        raise LogFormatError(directory, f"not a saved FlightLog (no {PROVENANCE_FILE})") from exc
+    except (OSError, json.JSONDecodeError) as exc:
+        raise LogFormatError(meta_path, f"unreadable provenance ({exc})") from exc
+    if meta.get("format") != SAVED_FORMAT:
+        raise LogFormatError(meta_path, f"not a {SAVED_FORMAT} provenance file")
+    tables = {}
+    for name in meta["tables"]:
+        try:
+            tables[name] = pd.read_parquet(directory / f"{name}.parquet", engine="pyarrow")
+        except (OSError, ValueError) as exc:
+            raise LogFormatError(
+                directory / f"{name}.parquet", f"unreadable table ({exc})"
+            ) from exc
+    run = None if meta["run"] is None else RunId(**meta["run"])
+    return FlightLog(tables=tables, run=run, provenance=Provenance(**meta["provenance"]))
+
+
+# --------------------------------------------------------------------------- run identity
+
+
+def _run_from_metadata(metadata: dict[str, str]) -> RunId | None:
+    for prefix in ("", "fahex_run.", "fahex_run/"):
+        keys = [prefix + k for k in ("experiment", "controller", "condition", "run")]
+        if all(k in metadata for k in keys):
+            try:
+                return RunId(
+                    metadata[keys[0]], metadata[keys[1]], metadata[keys[2]], int(metadata[keys[3]])
+                )
+            except ValueError:
+                return None
+    return None
+
+
+def _validated_run(entry: dict[str, Any], where: Path) -> RunId:
+    try:
+        run = RunId(
+            str(entry["experiment"]),
+            str(entry["controller"]),
+            str(entry["condition"]),
+            int(entry["run"]),
+        )
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ConfigError(
+            f"{where}: entry {entry!r} needs experiment, controller, condition and an integer run"
+        ) from exc
+    if (
+        run.experiment not in EXPERIMENTS
+        or run.controller not in CONTROLLERS
+        or run.condition not in CONDITIONS[run.experiment]
+    ):
+        raise ConfigError(f"{where}: {run.stem} is not a known experiment/controller/condition")
+    return run
+
+
+def run_from_manifest(path: Path) -> RunId | None:
+    """Run identity of ``path`` from ``manifest.toml``/``manifest.csv`` in its folder, if listed."""
+    folder = path.parent
+    names = {path.name, path.stem}
+    toml_path, csv_path = folder / "manifest.toml", folder / "manifest.csv"
+    entries: list[dict[str, Any]] = []
+    where = toml_path
+    if toml_path.is_file():
+        try:
+            with toml_path.open("rb") as stream:
+                doc = tomllib.load(stream)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{toml_path}: invalid TOML: {exc}") from exc
+        runs = doc.get("run", [])
+        if not isinstance(runs, list):
+            raise ConfigError(f'{toml_path}: expected [[run]] tables with file = "..."')
+        entries = [r for r in runs if isinstance(r, dict)]
+    elif csv_path.is_file():
+        where = csv_path
+        with csv_path.open(newline="", encoding="utf-8") as stream:
+            entries = list(csv.DictReader(stream))
+    for entry in entries:
+        if str(entry.get("file", "")).strip() in names:
+            return _validated_run(entry, where)
+    return None
+
+
+def identify_run(paths: Sequence[Path], metadata: dict[str, str]) -> RunId | None:
+    """Run identity: MCAP ``fahex_run`` metadata, then file names, then a manifest."""
+    run = _run_from_metadata(metadata)
+    if run is not None:
+        return run
+    for path in paths:
+        run = RunId.try_from_path(path)
+        if run is not None:
+            return run
+    for path in paths:
+        run = run_from_manifest(path)
+        if run is not None:
+            return run
+    return None
+
+
+# --------------------------------------------------------------------------- merging
+
+
+def _clean_each(
+    tables: dict[str, pd.DataFrame],
+) -> dict[str, tuple[pd.DataFrame, Provenance]]:
+    """Clean every table, each with its own provenance so dropped tables leave no counts."""
+    out = {}
+    for name, frame in tables.items():
+        scratch = Provenance()
+        out[name] = (clean_table(name, frame, scratch), scratch)
+    return out
+
+
+def _absorb(target: Provenance, part: Provenance) -> None:
+    for key, n in part.repairs.items():
+        target.count(key, n)
+    target.warnings.extend(part.warnings)
+
+
+def _map_clock(
+    source: Source,
+    tables: dict[str, pd.DataFrame],
+    primary_tables: dict[str, pd.DataFrame],
+    provenance: Provenance,
+) -> clock.ClockMap | None:
+    """How to put ``source``'s stamps on the primary clock; None when no way is found."""
+    sync = tables.get("timesync")
+    if sync is not None:
+        try:
+            return clock.fit_timesync(sync)
+        except clock.ClockSyncError as exc:
+            provenance.warn(f"{source.path.name}: TIMESYNC unusable ({exc}); trying angular rate")
+    src_imu = tables.get("imu")
+    ref = primary_tables.get("imu")
+    if src_imu is None or ref is None or len(src_imu) < 50 or len(ref) < 50:
+        provenance.warn(
+            f"{source.path.name}: no TIMESYNC and no IMU in both logs; its clock cannot be "
+            "mapped onto the run clock, its tables are left out"
+        )
+        return None
+    try:
+        return clock.fit_xcorr_imu(src_imu, ref)
+    except clock.ClockSyncError as exc:
+        provenance.warn(f"{source.path.name}: {exc}; its tables are left out")
+        return None
+
+
+def _finish_table(name: str, frame: pd.DataFrame, origin_ns: int) -> pd.DataFrame:
+    """``t_ns`` → ``t`` (s since origin, exact int64 difference first), canonical column order."""
+    t = (frame["t_ns"].to_numpy(np.int64) - np.int64(origin_ns)).astype(np.float64) / 1e9
+    out = frame.drop(columns=["t_ns"])
+    out.insert(0, "t", t)
+    canonical = TABLE_COLUMNS.get(name)
+    if canonical is not None:
+        for c in canonical:
+            if c not in out.columns:
+                out[c] = np.nan
+        out = out[canonical + [c for c in out.columns if c not in canonical]]
+    return out.reset_index(drop=True)
+
+
+def _vicon_latency(tables: dict[str, pd.DataFrame], provenance: Provenance) -> None:
+    pose, imu = tables.get("pose"), tables.get("imu")
+    if pose is None or imu is None:
+        return
+    try:
+        latency, std = clock.estimate_latency(pose, imu)
+    except (clock.ClockSyncError, ValueError):
+        return  # hover logs often have too little rotation; the estimate is optional
+    provenance.clock_offsets["vicon_latency"] = {"latency_s": latency, "latency_std_s": std}
+
+
+def _ingest(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[str]) -> FlightLog:
+    provenance = Provenance(sources=[s.record() for s in sources])
+    primary_index = next((i for i, s in enumerate(sources) if s.format in ROS_FORMATS), 0)
+    primary = sources[primary_index]
+    ordered = [primary] + [s for i, s in enumerate(sources) if i != primary_index]
+
+    merged: dict[str, pd.DataFrame] = {}
+    primary_names: list[str] = []
+    for source in ordered:
+        read_prov = Provenance()
+        raw = _read_source(source, topic_map, read_prov)
+        provenance.metadata.update(read_prov.metadata)
+        for topic, n in read_prov.message_counts.items():
+            provenance.message_counts[topic] = provenance.message_counts.get(topic, 0) + n
+        _absorb(provenance, read_prov)
+        cleaned = _clean_each(raw)
+        tables = {k: v[0] for k, v in cleaned.items()}
+        if source is not primary:
+            same_clock = (source.format in ROS_FORMATS) == (primary.format in ROS_FORMATS)
+            mapping = None
+            if not same_clock:
+                mapping = _map_clock(source, tables, merged, provenance)
+                if mapping is None:
+                    continue
+                provenance.clock_offsets[source.path.name] = mapping.record()
+                provenance.metadata[f"clock.{source.path.name}"] = mapping.method
+            for name, (frame, part) in cleaned.items():
+                if name in merged or name in _INTERNAL_TABLES or not len(frame):
+                    continue  # the primary's signals win
+                if mapping is not None:
+                    frame = frame.assign(t_ns=mapping.apply(frame["t_ns"].to_numpy(np.int64)))
+                merged[name] = frame
+                _absorb(provenance, part)
+        else:
+            for name, (frame, part) in cleaned.items():
+                if not len(frame):
+                    continue  # readers return absent signals as empty tables
+                merged[name] = frame
+                if name not in _INTERNAL_TABLES:
+                    _absorb(provenance, part)
+        if source is primary:
+            primary_names = [n for n in merged if n not in _INTERNAL_TABLES and len(merged[n])]
+
+    merged.pop("timesync", None)
+    clock_tables = [merged[n] for n in primary_names if n in merged] or list(merged.values())
+    # A log without any signal ingest reads (allowed with required=()) keeps origin 0.
+    origin_ns = min((int(f["t_ns"].min()) for f in clock_tables if len(f)), default=0)
+    provenance.time_origin = origin_ns / 1e9
+    provenance.metadata["time_origin_ns"] = str(origin_ns)
+    _vicon_latency({n: merged[n] for n in ("pose", "imu") if n in primary_names}, provenance)
+
+    present = sorted(n for n, f in merged.items() if len(f))
+    for name in REQUIRED_TABLES:
+        if name in present:
+            continue
+        if name in required:
+            raise MissingSignalError(primary.path, name, present)
+        provenance.warn(f"no '{name}' signal in {', '.join(s.path.name for s in sources)}")
+    tables = {name: _finish_table(name, merged[name], origin_ns) for name in present}
+    run = identify_run([s.path for s in sources], provenance.metadata)
+    if run is None:
+        provenance.warn("run identity unknown (no fahex_run metadata, file name or manifest)")
+    return FlightLog(tables=tables, run=run, provenance=provenance)
+
+
+def load_flightlog(
+    paths: Path | str | Sequence[Path | str],
+    *,
+    topic_map: TopicMap | None = None,
+    cache_dir: Path | None = None,
+    use_cache: bool = True,
+    required: Sequence[str] = REQUIRED_TABLES,
+) -> FlightLog:
+    """Ingest the log file(s) of one run into a FlightLog (cached by content hash).
+
+    ``required`` lists the tables whose absence raises MissingSignalError; pass ``()`` for
+    foreign logs (``fahex-ingest --allow-missing``): what is missing is then only warned about.
+    """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    path_list = [Path(p) for p in paths]
+    if not path_list:
+        raise ValueError("load_flightlog needs at least one log path")
+    topic_map = topic_map if topic_map is not None else TopicMap()
+    required = tuple(required)
+    sources = [_source(p) for p in path_list]
+    entry: Path | None = None
+    if use_cache:
+        entry = (cache_dir if cache_dir is not None else default_cache_dir()) / cache_key(
+            sources, topic_map, required
+        )
+        if (entry / PROVENANCE_FILE).is_file():
+            try:
+                cached = read_saved_flightlog(entry)
+            except LogFormatError:
+                cached = None  # a damaged entry is rebuilt below
+            if cached is not None:
+                # Same contents, maybe other paths: report where the logs are now.
+                cached.provenance.sources = [s.record() for s in sources]
+                return cached
+    flightlog = _ingest(sources, topic_map, required)
+    if entry is not None:
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            save_flightlog(flightlog, entry)
+        except OSError as exc:
+            flightlog.provenance.warn(f"cache not written ({exc})")
+    return flightlog

@@ -1,0 +1,575 @@
+"""Write the report folder: metrics.csv/json, tables, figures, report.tex, index.html, report.pdf.
+
+``write_report`` is the one entry point. It builds everything in a temporary folder beside the
+target and swaps it in with renames at the end, so a failure (bad input, full disk, an exception
+anywhere) leaves either the previous report or nothing — never a half-written folder. It refuses
+to replace an existing non-empty folder that it did not write (no ``.fahex-report`` marker).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import pandas as pd
+from markupsafe import Markup
+from matplotlib.figure import Figure
+
+import fahex_analysis
+from fahex_analysis.errors import ConfigError
+from fahex_analysis.flightlog import CONDITIONS, CONTROLLERS, EXPERIMENTS
+from fahex_analysis.report import figures as figs
+from fahex_analysis.report.definitions import (
+    METRIC_DEFINITIONS,
+    METRICS_COLUMNS,
+    REPRESENTATIVE_RUN_RULE,
+    STATISTIC_DEFINITIONS,
+)
+from fahex_analysis.report.figures import Case, RunSeries, Window
+from fahex_analysis.report.tables import (
+    TableData,
+    TableOptions,
+    build_tables,
+    check_metrics_frame,
+    html_environment,
+    latex_escape,
+    render_table_html,
+    render_table_tex,
+    spread_note,
+    tex_environment,
+)
+
+MARKER = ".fahex-report"
+METRICS_JSON_SCHEMA = "fahex-metrics/1"
+_METRIC_ORDER = tuple(METRIC_DEFINITIONS)
+_STATISTIC_ORDER = tuple(STATISTIC_DEFINITIONS)
+_SAFE_STEM = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
+
+
+class ExtraFigure(NamedTuple):
+    """A figure made by the caller (replay residual, disturbance wrench …) and its caption."""
+
+    figure: Figure
+    caption: str
+
+
+@dataclass(frozen=True)
+class ReportOptions:
+    """What to write and how: table formats, title, PDF build (pdflatex), PNG resolution."""
+
+    tables: TableOptions = field(default_factory=TableOptions)
+    title: str = "fahex-analysis report"
+    build_pdf: bool = True
+    pdflatex: str = "pdflatex"
+    latex_timeout_s: float = 300.0
+    png_dpi: int = figs.PNG_DPI
+    exp4_figure_condition: str = "50hz"
+
+
+@dataclass(frozen=True)
+class ReportPaths:
+    """Where ``write_report`` put everything (paths inside the final folder)."""
+
+    root: Path
+    metrics_csv: Path
+    metrics_json: Path
+    report_tex: Path
+    index_html: Path
+    report_pdf: Path | None
+    tables: tuple[Path, ...]
+    figures: tuple[Path, ...]  # .pdf and .png, in figure order
+    warnings: tuple[str, ...]
+
+
+# --- metrics.csv / metrics.json ------------------------------------------------------------------
+
+
+def _rank(value: str, known: Sequence[str]) -> tuple[int, str]:
+    return (known.index(value), "") if value in known else (len(known), value)
+
+
+def _row_key(row: Mapping[str, Any]) -> tuple[tuple[int, str], ...]:
+    exp, ctrl, cond = str(row["experiment"]), str(row["controller"]), str(row["condition"])
+    return (
+        _rank(exp, EXPERIMENTS),
+        _rank(ctrl, CONTROLLERS),
+        _rank(cond, CONDITIONS.get(exp, ())),
+        _rank(str(row["metric"]), _METRIC_ORDER),
+        _rank(str(row["statistic"]), _STATISTIC_ORDER),
+    )
+
+
+def metrics_records(metrics_df: pd.DataFrame) -> list[dict[str, Any]]:
+    """Rows of the metrics frame as plain dicts (contract columns only), in canonical order.
+
+    Order: experiments exp1..exp5, controllers geo, indi, conditions as in the spec, metrics and
+    statistics as in ``definitions``; unknown identifiers after the known ones, alphabetically.
+    Values are float or None (NaN); counts int or None.
+    """
+    check_metrics_frame(metrics_df)
+    records = []
+    for row in metrics_df[list(METRICS_COLUMNS)].to_dict(orient="records"):
+        rec: dict[str, Any] = {c: str(row[c]) for c in METRICS_COLUMNS[:5]}
+        rec["value"] = _float_or_none(row["value"])
+        rec["unit"] = "" if _is_missing(row["unit"]) else str(row["unit"])
+        for c in ("n_runs", "n_samples"):
+            v = _float_or_none(row[c])
+            rec[c] = None if v is None else int(v)
+        records.append(rec)
+    records.sort(key=_row_key)
+    return records
+
+
+def _is_missing(value: object) -> bool:
+    return value is None or (isinstance(value, float) and math.isnan(value)) or value is pd.NA
+
+
+def _float_or_none(value: object) -> float | None:
+    if _is_missing(value):
+        return None
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"metrics frame holds a non-numeric value {value!r}") from exc
+    return None if math.isnan(v) else v
+
+
+def format_float(value: float | None) -> str:
+    """CSV text of a float: shortest repr that round-trips exactly; empty for missing/NaN."""
+    return "" if value is None else repr(float(value))
+
+
+def write_metrics_csv(metrics_df: pd.DataFrame, path: Path) -> Path:
+    """Write metrics.csv: the contract columns in order, canonical row order, round-trip floats."""
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh, lineterminator="\n")
+        writer.writerow(METRICS_COLUMNS)
+        for rec in metrics_records(metrics_df):
+            writer.writerow(
+                [
+                    *(rec[c] for c in METRICS_COLUMNS[:5]),
+                    format_float(rec["value"]),
+                    rec["unit"],
+                    "" if rec["n_runs"] is None else rec["n_runs"],
+                    "" if rec["n_samples"] is None else rec["n_samples"],
+                ]
+            )
+    return path
+
+
+def _case_key(case: Case) -> str:
+    return "/".join(case)
+
+
+def metrics_document(
+    metrics_df: pd.DataFrame,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    windows_by_case: Mapping[Case, Sequence[Window]] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The metrics.json content: numbers with definition ids, run counts, windows, provenance."""
+    records = metrics_records(metrics_df)
+    for rec in records:
+        d = METRIC_DEFINITIONS.get(rec["metric"])
+        s = STATISTIC_DEFINITIONS.get(rec["statistic"])
+        rec["definition"] = d.id if d else None
+        rec["statistic_definition"] = s.id if s else None
+    run_counts: dict[str, int] = {}
+    for rec in records:
+        if rec["n_runs"] is not None:
+            key = "/".join((rec["experiment"], rec["controller"], rec["condition"]))
+            run_counts[key] = max(run_counts.get(key, 0), rec["n_runs"])
+    doc: dict[str, Any] = {
+        "schema": METRICS_JSON_SCHEMA,
+        "tool_version": fahex_analysis.__version__,
+        "columns": list(METRICS_COLUMNS),
+        "definitions": {
+            "metrics": {k: d._asdict() for k, d in METRIC_DEFINITIONS.items()},
+            "statistics": {k: d._asdict() for k, d in STATISTIC_DEFINITIONS.items()},
+            "representative_run": REPRESENTATIVE_RUN_RULE,
+        },
+        "run_counts": run_counts,
+        "windows": {
+            _case_key(case): [
+                {"label": label, "t_start_s": float(t0), "t_end_s": float(t1)}
+                for label, t0, t1 in wins
+            ]
+            for case, wins in sorted((windows_by_case or {}).items())
+        },
+        "metrics": records,
+        "provenance": dict(provenance or {}),
+    }
+    for key, value in (extra or {}).items():
+        if key in doc:
+            raise ConfigError(f"metrics.json extra key '{key}' collides with a standard key")
+        doc[key] = value
+    return doc
+
+
+def _json_safe(value: Any) -> Any:
+    # NaN/inf are not JSON; write them as null rather than emitting invalid files.
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def dump_json(document: Mapping[str, Any]) -> str:
+    """Deterministic JSON text (2-space indent, UTF-8, NaN → null, other types via ``str``)."""
+    return (
+        json.dumps(_json_safe(document), indent=2, ensure_ascii=False, allow_nan=False, default=str)
+        + "\n"
+    )
+
+
+# --- figures ----------------------------------------------------------------------------------
+
+
+class _FigureOut(NamedTuple):
+    stem: str
+    caption: str
+    width_in: float
+    pdf: Path
+    png: Path
+
+
+def _runs_shown(series: Mapping[Case, RunSeries], experiment: str) -> str:
+    stems = sorted(
+        s.run.stem for case, s in series.items() if case[0] == experiment and s.run is not None
+    )
+    return f" Runs shown: {', '.join(stems)}." if stems else ""
+
+
+def _paper_figures(
+    series: Mapping[Case, RunSeries],
+    windows: Mapping[Case, Sequence[Window]],
+    options: ReportOptions,
+) -> list[tuple[str, Figure, str]]:
+    present = {case[0] for case in series}
+    out: list[tuple[str, Figure, str]] = []
+    rule = " " + REPRESENTATIVE_RUN_RULE
+    if "exp1" in present:
+        out.append(("fig1_exp1", figs.figure_exp1(series, windows), "fig1_exp1"))
+    if "exp2" in present:
+        out.append(("fig2_exp2", figs.figure_exp2(series, windows), "fig2_exp2"))
+    if "exp3" in present:
+        out.append(("fig3_exp3", figs.figure_exp3(series, windows), "fig3_exp3"))
+    cond = options.exp4_figure_condition
+    if any(case[0] == "exp4" and case[2] == cond for case in series):
+        stem = f"fig4_exp4_{cond.replace('.', 'p')}"  # no dots: graphicx reads them as extension
+        out.append((stem, figs.figure_exp4(series, condition=cond), "fig4_exp4_50hz"))
+    return [
+        (
+            stem,
+            fig,
+            figs.FIGURE_CAPTIONS[key].replace("50 Hz", f"{cond.removesuffix('hz')} Hz")
+            + rule
+            + _runs_shown(series, stem.split("_")[1]),
+        )
+        for stem, fig, key in out
+    ]
+
+
+def _write_figures(
+    directory: Path,
+    series: Mapping[Case, RunSeries],
+    windows: Mapping[Case, Sequence[Window]],
+    extra: Mapping[str, ExtraFigure | Figure],
+    options: ReportOptions,
+) -> list[_FigureOut]:
+    items = _paper_figures(series, windows, options)
+    for name, item in extra.items():
+        if not name or not set(name) <= _SAFE_STEM:
+            raise ConfigError(
+                f"figure name {name!r} must use only letters, digits, '_' and '-' "
+                "(it becomes a file name)"
+            )
+        if any(name == stem for stem, _, _ in items):
+            raise ConfigError(f"figure name {name!r} is already used by a paper figure")
+        fig, caption = (item, name) if isinstance(item, Figure) else item
+        items.append((name, fig, caption))
+    out = []
+    for stem, fig, caption in items:
+        pdf, png = figs.save_figure(fig, directory, stem, dpi=options.png_dpi)
+        width = float(fig.get_size_inches()[0])
+        out.append(_FigureOut(stem, caption, width, pdf, png))
+    return out
+
+
+# --- report.tex / index.html / report.pdf -------------------------------------------------------
+
+
+def _flatten(prefix: str, value: Any, out: list[tuple[str, str]], limit: int) -> None:
+    if len(out) >= limit:
+        return
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _flatten(f"{prefix}.{k}" if prefix else str(k), v, out, limit)
+    elif (
+        isinstance(value, list | tuple)
+        and value
+        and not all(isinstance(v, str | int | float) for v in value)
+    ):
+        for i, v in enumerate(value):
+            _flatten(f"{prefix}[{i}]", v, out, limit)
+    else:
+        text = str(value)
+        out.append((prefix, text if len(text) <= 300 else text[:297] + "..."))
+
+
+def provenance_lines(provenance: Mapping[str, Any], limit: int = 400) -> list[tuple[str, str]]:
+    """Provenance flattened to (dotted key, text) pairs, at most ``limit`` of them."""
+    out: list[tuple[str, str]] = []
+    _flatten("", provenance, out, limit)
+    return out
+
+
+def render_report_tex(
+    tables: Sequence[TableData],
+    figures_out: Sequence[_FigureOut],
+    provenance: Mapping[str, Any],
+    options: ReportOptions,
+) -> str:
+    """report.tex: a standalone article inputting tables/*.tex and including figures/*.pdf."""
+    return (
+        tex_environment()
+        .get_template("report.tex.j2")
+        .render(
+            title=options.title,
+            tool_version=fahex_analysis.__version__,
+            metric_definitions=METRIC_DEFINITIONS,
+            statistic_definitions=STATISTIC_DEFINITIONS,
+            representative_rule=REPRESENTATIVE_RUN_RULE,
+            spread_note=spread_note(options.tables),
+            tables=[f"tables/{t.spec.name}.tex" for t in tables],
+            figures=[
+                {
+                    "path": f"figures/{f.stem}.pdf",
+                    "caption": f.caption,
+                    "label": "fig:" + f.stem,
+                    "width_in": f"{f.width_in:.2f}",
+                    "wide": f.width_in > figs.COLUMN_WIDTH_IN + 0.01,
+                }
+                for f in figures_out
+            ],
+            provenance=provenance_lines(provenance),
+        )
+    )
+
+
+def render_index_html(
+    tables: Sequence[TableData],
+    figures_out: Sequence[_FigureOut],
+    provenance: Mapping[str, Any],
+    options: ReportOptions,
+) -> str:
+    """index.html: the tables as HTML and the PNG figures (every string escaped)."""
+    return (
+        html_environment()
+        .get_template("index.html.j2")
+        .render(
+            title=options.title,
+            tool_version=fahex_analysis.__version__,
+            metric_definitions=METRIC_DEFINITIONS,
+            statistic_definitions=STATISTIC_DEFINITIONS,
+            representative_rule=REPRESENTATIVE_RUN_RULE,
+            tables=[Markup(render_table_html(t, options.tables)) for t in tables],
+            figures=[{"png": f"figures/{f.stem}.png", "caption": f.caption} for f in figures_out],
+            provenance=provenance_lines(provenance),
+        )
+    )
+
+
+def write_index_html(path: Path, text: str) -> Path:
+    """Write index.html (UTF-8)."""
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _latex_error(log_text: str) -> str:
+    for line in log_text.splitlines():
+        if line.startswith("!"):
+            return line[1:].strip()
+    return "see the LaTeX log"
+
+
+def build_pdf(
+    source_dir: Path, *, pdflatex: str = "pdflatex", timeout_s: float = 300.0
+) -> tuple[Path | None, list[str]]:
+    """Compile ``source_dir/report.tex`` twice in a temp dir; (report.pdf or None, warnings).
+
+    Returns (None, []) when ``pdflatex`` is not on PATH; a failed or timed-out compile gives
+    (None, [one warning]) — never an exception. The PDF is reproducible (SOURCE_DATE_EPOCH=0).
+    """
+    exe = shutil.which(pdflatex)
+    if exe is None:
+        return None, []
+    env = {**os.environ, "SOURCE_DATE_EPOCH": "0", "FORCE_SOURCE_DATE": "1"}
+    with tempfile.TemporaryDirectory(prefix="fahex-latex-") as tmp:
+        work = Path(tmp)
+        shutil.copy2(source_dir / "report.tex", work / "report.tex")
+        for sub in ("tables", "figures"):
+            if (source_dir / sub).is_dir():
+                shutil.copytree(source_dir / sub, work / sub)
+        cmd = [exe, "-interaction=nonstopmode", "-halt-on-error", "report.tex"]
+        for _ in range(2):  # second pass resolves references
+            try:
+                proc = subprocess.run(
+                    cmd,
+                    cwd=work,
+                    env=env,
+                    stdin=subprocess.DEVNULL,
+                    capture_output=True,
+                    timeout=timeout_s,
+                    check=False,
+                )
+            except subprocess.TimeoutExpired:
+                return None, [f"pdflatex timed out after {timeout_s:g} s; report.pdf not written"]
+            except OSError as exc:
+                return None, [f"pdflatex could not be run ({exc}); report.pdf not written"]
+            if proc.returncode != 0:
+                log = work / "report.log"
+                text = log.read_text("utf-8", "replace") if log.exists() else ""
+                return None, [
+                    f"pdflatex failed on report.tex ({_latex_error(text)}); report.pdf not written"
+                ]
+        target = source_dir / "report.pdf"
+        shutil.copyfile(work / "report.pdf", target)
+    return target, []
+
+
+# --- atomic report folder -----------------------------------------------------------------------
+
+
+def _check_target(out_dir: Path) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"{out_dir}: exists and is not a folder; choose another output folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / MARKER).exists():
+        raise ConfigError(
+            f"{out_dir}: folder exists, is not empty and was not written by fahex-report "
+            f"(no {MARKER} marker); choose another output folder or remove it"
+        )
+
+
+def _swap_in(staging: Path, out_dir: Path) -> None:
+    # os.replace cannot replace a non-empty folder on POSIX: move the old one aside first and
+    # put it back if the second rename fails.
+    if not out_dir.exists():
+        os.replace(staging, out_dir)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=out_dir.parent))
+    old.rmdir()
+    os.replace(out_dir, old)
+    try:
+        os.replace(staging, out_dir)
+    except BaseException:
+        os.replace(old, out_dir)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def write_report(
+    out_dir: Path | str,
+    *,
+    metrics_df: pd.DataFrame,
+    run_series_by_case: Mapping[Case, RunSeries] | None = None,
+    windows_by_case: Mapping[Case, Sequence[Window]] | None = None,
+    extra_figures: Mapping[str, ExtraFigure | Figure] | None = None,
+    provenance: Mapping[str, Any] | None = None,
+    metrics_json_extra: Mapping[str, Any] | None = None,
+    options: ReportOptions | None = None,
+) -> ReportPaths:
+    """Write the whole report folder atomically; return where everything is.
+
+    ``metrics_df``: the metrics.csv columns; ``run_series_by_case``: (experiment, controller,
+    condition) → the representative run's series; ``windows_by_case``: → [(label, t0_s, t1_s)]
+    (shading and metrics.json); ``extra_figures``: file stem → figure (+ caption);
+    ``provenance``: JSON-able dict (tool/log hashes …) recorded in metrics.json and the report.
+    """
+    opts = options or ReportOptions()
+    target = Path(out_dir).absolute()
+    series = dict(run_series_by_case or {})
+    windows = dict(windows_by_case or {})
+    prov = dict(provenance or {})
+    check_metrics_frame(metrics_df)
+    _check_target(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+    try:
+        warnings: list[str] = []
+        (staging / MARKER).write_text(f"fahex-analysis {fahex_analysis.__version__}\n", "utf-8")
+        write_metrics_csv(metrics_df, staging / "metrics.csv")
+        doc = metrics_document(
+            metrics_df, provenance=prov, windows_by_case=windows, extra=metrics_json_extra
+        )
+        (staging / "metrics.json").write_text(dump_json(doc), encoding="utf-8")
+
+        tables = build_tables(metrics_df, opts.tables)
+        (staging / "tables").mkdir()
+        table_paths = []
+        for t in tables:
+            p = staging / "tables" / f"{t.spec.name}.tex"
+            p.write_text(render_table_tex(t, opts.tables), encoding="utf-8")
+            table_paths.append(p)
+
+        (staging / "figures").mkdir()
+        figures_out = _write_figures(
+            staging / "figures", series, windows, dict(extra_figures or {}), opts
+        )
+        (staging / "report.tex").write_text(
+            render_report_tex(tables, figures_out, prov, opts), encoding="utf-8"
+        )
+        write_index_html(staging / "index.html", render_index_html(tables, figures_out, prov, opts))
+        pdf: Path | None = None
+        if opts.build_pdf:
+            pdf, pdf_warnings = build_pdf(
+                staging, pdflatex=opts.pdflatex, timeout_s=opts.latex_timeout_s
+            )
+            warnings.extend(pdf_warnings)
+        _swap_in(staging, target)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+    def moved(p: Path) -> Path:
+        return target / p.relative_to(staging)
+
+    return ReportPaths(
+        root=target,
+        metrics_csv=target / "metrics.csv",
+        metrics_json=target / "metrics.json",
+        report_tex=target / "report.tex",
+        index_html=target / "index.html",
+        report_pdf=None if pdf is None else moved(pdf),
+        tables=tuple(moved(p) for p in table_paths),
+        figures=tuple(moved(p) for f in figures_out for p in (f.pdf, f.png)),
+        warnings=tuple(warnings),
+    )
+
+
+__all__ = [
+    "ExtraFigure",
+    "ReportOptions",
+    "ReportPaths",
+    "build_pdf",
+    "dump_json",
+    "format_float",
+    "latex_escape",
+    "metrics_document",
+    "metrics_records",
+    "write_metrics_csv",
+    "write_report",
+]
