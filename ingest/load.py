@@ -34,10 +34,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from fahex_analysis.ingest import clock
-from fahex_analysis.ingest.detect import ROS_FORMATS, LogFormat, detect_format
-from fahex_analysis.ingest.timeline import clean_table
-from fahex_analysis.ingest.topics import TopicMap
 
 from fahex_analysis.errors import ConfigError, LogFormatError, MissingSignalError
 from fahex_analysis.flightlog import (
@@ -50,6 +46,10 @@ from fahex_analysis.flightlog import (
     Provenance,
     RunId,
 )
+from fahex_analysis.ingest import clock
+from fahex_analysis.ingest.detect import ROS_FORMATS, LogFormat, detect_format
+from fahex_analysis.ingest.timeline import clean_table
+from fahex_analysis.ingest.topics import TopicMap
 
 INGEST_VERSION = "1"
 SAVED_FORMAT = "fahex-flightlog"
@@ -185,6 +185,7 @@ def save_flightlog(flightlog: FlightLog, out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    tmp.chmod(0o755)  # mkdtemp creates 0700; ingest outputs are for sharing
     try:
         for name, frame in flightlog.tables.items():
             frame.to_parquet(tmp / f"{name}.parquet", index=False, engine="pyarrow")

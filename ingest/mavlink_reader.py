@@ -34,15 +34,15 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
+from fahex_analysis.errors import LogFormatError
+from fahex_analysis.flightlog import Provenance
 from fahex_analysis.ingest.frames import (
     enu_from_ned,
     flu_from_frd,
     q_enu_flu_from_ned_frd,
     q_wxyz_from_euler_ned,
 )
-
-from fahex_analysis.errors import LogFormatError
-from fahex_analysis.flightlog import Provenance
 
 # Unit conversions of SCALED_IMU/RAW_IMU (ArduPilot's send_raw_imu uses the same scaling).
 STANDARD_GRAVITY = 9.80665  # m/s² per g; "mg" is defined by standard gravity

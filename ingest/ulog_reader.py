@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from fahex_analysis.ingest.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
 
 from fahex_analysis.errors import LogFormatError
 from fahex_analysis.flightlog import Provenance
+from fahex_analysis.ingest.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 TOPICS = (

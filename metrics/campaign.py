@@ -37,6 +37,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+
+from fahex_analysis.errors import ConfigError
 from fahex_analysis.metrics.compare import compare_controllers
 from fahex_analysis.metrics.run_stats import (
     RunMetrics,
@@ -46,8 +48,6 @@ from fahex_analysis.metrics.run_stats import (
 )
 from fahex_analysis.metrics.signals import SIGNAL_NAMES, SIGNAL_UNITS
 from fahex_analysis.metrics.windows import Window
-
-from fahex_analysis.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
 

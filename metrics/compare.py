@@ -20,11 +20,11 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-from fahex_analysis.metrics.run_stats import RunMetrics, case_sort_key
-from fahex_analysis.metrics.signals import SIGNAL_NAMES, SIGNAL_UNITS
 from scipy import stats
 
 from fahex_analysis.errors import ConfigError
+from fahex_analysis.metrics.run_stats import RunMetrics, case_sort_key
+from fahex_analysis.metrics.signals import SIGNAL_NAMES, SIGNAL_UNITS
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -33,6 +33,9 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+
+from fahex_analysis.errors import ConfigError, EmptyWindowError
+from fahex_analysis.flightlog import CONDITIONS, CONTROLLERS, EXPERIMENTS, FlightLog, RunId
 from fahex_analysis.metrics.signals import (
     SIGNAL_NAMES,
     SIGNAL_UNITS,
@@ -52,9 +55,6 @@ from fahex_analysis.metrics.windows import (
     setpoint_steps,
     step_windows,
 )
-
-from fahex_analysis.errors import ConfigError, EmptyWindowError
-from fahex_analysis.flightlog import CONDITIONS, CONTROLLERS, EXPERIMENTS, FlightLog, RunId
 
 FloatArray = npt.NDArray[np.float64]
 

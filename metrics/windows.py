@@ -32,10 +32,10 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-from fahex_analysis.metrics.signals import euler_zyx_deg, log_label, wrap_deg
 
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import FlightLog
+from fahex_analysis.metrics.signals import euler_zyx_deg, log_label, wrap_deg
 
 # A setpoint angle change smaller than this is float round-off of an unchanged axis.
 STEP_TOLERANCE_DEG = 1e-3

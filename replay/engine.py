@@ -32,7 +32,8 @@ from fahex_analysis.control.reference import Reference
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import FlightLog, RunId
 from fahex_analysis.replay.inputs import (
-    InputGroup,
+    U_COLUMNS,
+    W_CMD_COLUMNS,
     LogSamples,
     TickInputs,
     inputs_at,
@@ -81,6 +82,7 @@ class ReplayResult:
     ticks: TickInputs
     reference: Reference | None  # the logged reference at the ticks, when used
     logged_w_cmd: Array | None  # (T, 6) logged commands held at the ticks [rad/s]
+    logged_u: Array | None  # (T, 6) logged unclipped inputs u = w|w| held at the ticks
     controllers: tuple[ControllerReplay, ...]
 
     @property
@@ -224,34 +226,7 @@ def replay(
         ticks_logged=on_logged,
         ticks=ticks,
         reference=reference,
-        logged_w_cmd=logged_commands(samples, t),
+        logged_w_cmd=logged_commands(samples, t, W_CMD_COLUMNS),
+        logged_u=logged_commands(samples, t, U_COLUMNS),
         controllers=replays,
     )
-
-
-def held_inputs(ticks: TickInputs, group: InputGroup, k: int) -> ControllerInputs:
-    """The inputs with ``group`` at tick ``k`` replaced by its value at tick k−1 (k ≥ 1)."""
-    fields: dict[InputGroup, tuple[str, ...]] = {
-        "state": ("p", "v", "q", "w"),
-        "imu": ("acc", "gyro"),
-        "esc": ("w_meas",),
-        "setpoint": ("p_cmd", "q_cmd"),
-        "noise": ("noise",),
-        "reference": (),
-    }
-    changes: dict[str, Array] = {}
-    for name in fields[group]:
-        arr = getattr(ticks.inputs, name).copy()
-        arr[k] = arr[k - 1]
-        changes[name] = arr
-    return ticks.inputs._replace(**changes)
-
-
-def held_reference(reference: Reference, k: int) -> Reference:
-    """The reference with tick ``k`` replaced by tick k−1 (k ≥ 1)."""
-    changes: dict[str, Array] = {}
-    for name, arr in zip(Reference._fields, reference, strict=True):
-        new = arr.copy()
-        new[k] = new[k - 1]
-        changes[name] = new
-    return Reference(**changes)

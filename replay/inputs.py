@@ -45,6 +45,7 @@ REFERENCE_COLUMNS = (
 )
 NOISE_COLUMNS = tuple(f"noise_{i}" for i in range(1, 7))
 W_CMD_COLUMNS = tuple(f"w_cmd_{i}" for i in range(1, 7))
+U_COLUMNS = tuple(f"u_{i}" for i in range(1, 7))
 
 
 def log_label(flightlog: FlightLog) -> str:
@@ -249,13 +250,15 @@ def logged_reference(samples: LogSamples, t: Array) -> Reference | None:
     )
 
 
-def logged_commands(samples: LogSamples, t: Array) -> Array | None:
-    """Logged w_cmd held as-of at ticks ``t`` (T, 6) [rad/s], or None without a controller log."""
-    if not samples.has_controller_columns(W_CMD_COLUMNS):
+def logged_commands(
+    samples: LogSamples, t: Array, columns: tuple[str, ...] = W_CMD_COLUMNS
+) -> Array | None:
+    """Logged command columns (w_cmd [rad/s] or u) held as-of at ticks ``t`` (T, 6), or None."""
+    if not samples.has_controller_columns(columns):
         return None
     ctrl_t = samples.controller["t"].to_numpy(dtype=np.float64)
     idx = asof_index(ctrl_t, t)
-    vals = samples.controller[list(W_CMD_COLUMNS)].to_numpy(dtype=np.float64)
+    vals = samples.controller[list(columns)].to_numpy(dtype=np.float64)
     out = vals[np.maximum(idx, 0)]
     out[idx < 0] = np.nan
     return out

@@ -2,32 +2,37 @@
 
 Statistics: per-rotor RMSE and max |Δw| [rad/s] over the ticks with a logged command.
 Divergence: the first tick k* where any |Δw| exceeds the threshold (default 1e-3 rad/s).
-Attribution ("which input changed there"): for each input group g (state, imu, esc, setpoint,
-reference, noise) the replay is recomputed with g at tick k* held at its value of tick k−1, as
-if g's newest sample had not arrived. If the log's sample of g at k* is not what the flight
-code saw (a corrupted, re-stamped or re-estimated sample), holding g removes most of the
-residual at k*; holding a group that is correct only adds its ordinary tick-to-tick change.
-The score is the share of the residual norm at k* that holding g explains,
-``1 − |r_g(k*)| / |r(k*)|``; the group with the highest score is named when it explains at least
-half, otherwise the divergence is reported as unexplained (e.g. a parameter or model mismatch,
-which no single input explains).
+Attribution ("which input changed there"): each input group g (state, imu, esc, reference,
+noise; setpoints only act through the reference) is a hypothesis "the log's g differs from what
+the flight code saw, from tick k* on". The replay is linearised in g around the log by finite
+differences on a short slice of ticks (warm-up first, so INDI's filters have forgotten the slice
+start), for two shapes of the change: one sample (an impulse at k*) and a step from k*. The
+unclipped input residual Δu over ``WINDOW_TICKS`` ticks from k* is fitted by least squares for
+each hypothesis; the score is the share of |Δu|² it explains. INDI's filters give each group its
+own time signature (gyro → derivative, accelerometer/ESC → value, state → that tick only), so a
+one-group change is identified by its fit. Groups that fit equally well (within ``FIT_TIE``)
+are told apart by how unusual the needed change is: the norm of δ in units of the group's
+typical tick-to-tick change (robust std). A divergence no hypothesis explains to at least
+``MIN_EXPLAINED`` (e.g. a parameter or model mismatch) is reported with ``input_group=None``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from fahex_analysis.control import evaluate_log
+from fahex_analysis.control import ControllerInputs, evaluate_log
+from fahex_analysis.control.reference import Reference
 from fahex_analysis.errors import ConfigError
-from fahex_analysis.replay.engine import ControllerReplay, ReplayResult, held_inputs, held_reference
-from fahex_analysis.replay.inputs import INPUT_GROUPS, InputGroup
+from fahex_analysis.replay.engine import ControllerReplay, ReplayResult
+from fahex_analysis.replay.inputs import InputGroup
 
 Array = NDArray[np.float64]
 DEFAULT_THRESHOLD_RAD_S = 1e-3
-MIN_EXPLAINED = 0.5
+MIN_EXPLAINED = 0.9
 
 
 @dataclass(frozen=True)
@@ -38,8 +43,9 @@ class Divergence:
     t: float  # tick time [s]
     rotor: int  # 1..6, the rotor with the largest |Δw| there
     abs_dw_rad_s: float  # that |Δw|
-    input_group: InputGroup | None  # the group whose hold explains it, None if none does
-    explained: dict[str, float]  # group → share of |Δw(k*)| explained by holding it
+    input_group: InputGroup | None  # the group whose change explains it, None if none does
+    change: Literal["impulse", "step"] | None  # one changed sample, or a change from k* on
+    explained: dict[str, float]  # group → share of the residual its best fit explains
 
 
 @dataclass(frozen=True)
@@ -72,36 +78,119 @@ class ResidualReport:
                 "rotor": div.rotor,
                 "abs_dw_rad_s": div.abs_dw_rad_s,
                 "input_group": div.input_group,
+                "change": div.change,
                 "explained": div.explained,
             },
         }
 
 
-def _w_cmd_with(result: ReplayResult, rep: ControllerReplay, group: InputGroup, k: int) -> Array:
-    """Recomputed w_cmd at tick k with ``group`` held at tick k−1; (6,)."""
+_GROUP_FIELDS: dict[str, tuple[str, ...]] = {
+    "state": ("p", "v", "q", "w"),
+    "imu": ("acc", "gyro"),
+    "esc": ("w_meas",),
+    "noise": ("noise",),
+    "reference": Reference._fields,
+}
+WINDOW_TICKS = 10
+WARMUP_S = 0.2
+FIT_TIE = 0.02
+Mode = Literal["impulse", "step"]
+
+
+@dataclass(frozen=True)
+class _Slice:
+    """Inputs and reference on ticks [lo, hi) of a replay."""
+
+    inputs: ControllerInputs
+    reference: Reference
+
+
+def _group_matrix(sl: _Slice, group: str) -> Array:
+    owner = sl.reference if group == "reference" else sl.inputs
+    return np.concatenate([getattr(owner, f) for f in _GROUP_FIELDS[group]], axis=1)
+
+
+def _with_group(sl: _Slice, group: str, matrix: Array) -> _Slice:
+    parts: dict[str, Array] = {}
+    col = 0
+    owner = sl.reference if group == "reference" else sl.inputs
+    for f in _GROUP_FIELDS[group]:
+        width = getattr(owner, f).shape[1]
+        parts[f] = matrix[:, col : col + width]
+        col += width
     if group == "reference":
-        if result.reference is None:
-            return np.asarray(rep.output.w_cmd[k])  # the reference model has no log input
-        out = evaluate_log(result.inputs, rep.params, rep.model, held_reference(result.reference, k))
-        return np.asarray(out.w_cmd[k])
-    inputs = held_inputs(result.ticks, group, k)
-    out = evaluate_log(inputs, rep.params, rep.model, result.reference)
-    return np.asarray(out.w_cmd[k])
+        return _Slice(sl.inputs, sl.reference._replace(**parts))
+    return _Slice(sl.inputs._replace(**parts), sl.reference)
 
 
-def attribute(result: ReplayResult, rep: ControllerReplay, k: int) -> dict[str, float]:
-    """Share of the residual norm at tick k explained by holding each input group; group → [0, 1]."""
-    if result.logged_w_cmd is None:
+def _command(sl: _Slice, rep: ControllerReplay, use_u: bool) -> Array:
+    """Recomputed u (linear in most inputs: the better space to fit in) or w_cmd; (T, 6)."""
+    out = evaluate_log(sl.inputs, rep.params, rep.model, sl.reference)
+    return np.asarray(out.u if use_u else out.w_cmd)
+
+
+def _robust_step_std(values: Array) -> Array:
+    """Robust std of tick-to-tick changes per column (MAD × 1.4826), floored; (d,)."""
+    d = np.diff(values, axis=0)
+    if len(d) == 0:
+        return np.full(values.shape[1], 1e-9)
+    mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0) * 1.4826
+    return np.maximum(mad, 1e-9)
+
+
+def attribute(
+    result: ReplayResult, rep: ControllerReplay, k: int
+) -> tuple[dict[str, float], str | None, Mode | None]:
+    """Fit each group's change at tick k to the residual; (group → share explained, best, mode)."""
+    use_u = result.logged_u is not None
+    logged = result.logged_u if use_u else result.logged_w_cmd
+    if logged is None:
         raise ConfigError(f"{result.label}: no logged controller commands to compare with")
-    logged = result.logged_w_cmd[k]
-    base = float(np.linalg.norm(rep.output.w_cmd[k] - logged))
-    scores: dict[str, float] = {}
-    if k < 1 or base == 0.0:
-        return {g: 0.0 for g in INPUT_GROUPS}
-    for group in INPUT_GROUPS:
-        held = float(np.linalg.norm(_w_cmd_with(result, rep, group, k) - logged))
-        scores[group] = max(0.0, 1.0 - held / base)
-    return scores
+    recomputed = rep.output.u if use_u else rep.output.w_cmd
+    rate = rep.params.rate_hz
+    lo = max(0, k - int(np.ceil(WARMUP_S * rate)))
+    hi = min(len(result.t), k + WINDOW_TICKS)
+    rel = k - lo
+    reference = result.reference if result.reference is not None else rep.output.reference
+    sl = _Slice(
+        ControllerInputs(*(np.array(a[lo:hi]) for a in result.inputs)),
+        Reference(*(np.array(a[lo:hi]) for a in reference)),
+    )
+    r = np.nan_to_num((recomputed[k:hi] - logged[k:hi]).reshape(-1))
+    r_norm2 = float(r @ r)
+    scores = {g: 0.0 for g in (*_GROUP_FIELDS, "setpoint")}
+    if r_norm2 == 0.0:
+        return scores, None, None
+    base_out = _command(sl, rep, use_u)
+    whole = _Slice(result.inputs, reference)
+    candidates: list[tuple[float, float, str, Mode]] = []  # (explained, jump, group, mode)
+    for group in _GROUP_FIELDS:
+        base = _group_matrix(sl, group)
+        sigma = _robust_step_std(_group_matrix(whole, group))
+        for mode in ("impulse", "step"):
+            cols = []
+            for c in range(base.shape[1]):
+                eps = 1e-6 * max(1.0, float(np.max(np.abs(base[:, c]))))
+                pert = base.copy()
+                if mode == "impulse":
+                    pert[rel, c] += eps
+                else:
+                    pert[rel:, c] += eps
+                out = _command(_with_group(sl, group, pert), rep, use_u)
+                cols.append(((out - base_out)[rel:] / eps).reshape(-1))
+            jac = np.stack(cols, axis=1)
+            delta, *_ = np.linalg.lstsq(jac, r, rcond=None)
+            fit = r - jac @ delta
+            explained = max(0.0, 1.0 - float(fit @ fit) / r_norm2)
+            jump = float(np.linalg.norm(delta / sigma))
+            candidates.append((explained, jump, group, mode))  # type: ignore[arg-type]
+            scores[group] = max(scores[group], explained)
+    best = max(c[0] for c in candidates)
+    if best < MIN_EXPLAINED:
+        return scores, None, None
+    tied = [c for c in candidates if c[0] >= best - FIT_TIE]
+    _, _, group, mode = min(tied, key=lambda c: c[1])
+    return scores, group, mode
 
 
 def residual_report(
@@ -132,14 +221,17 @@ def residual_report(
     if len(over):
         k = int(over[0])
         rotor = int(np.argmax(np.abs(diff[k])))
-        scores = attribute(result, rep, k)
-        best = max(INPUT_GROUPS, key=lambda g: scores[g])
+        scores, group, mode = attribute(result, rep, k)
+        if k == 0:
+            # Never in agreement: parameters or model differ, not one input at one tick.
+            group, mode = None, None
         divergence = Divergence(
             tick=k,
             t=float(result.t[k]),
             rotor=rotor + 1,
             abs_dw_rad_s=float(abs(diff[k, rotor])),
-            input_group=best if scores[best] >= MIN_EXPLAINED else None,
+            input_group=group,  # type: ignore[arg-type]
+            change=mode,
             explained=scores,
         )
     return ResidualReport(

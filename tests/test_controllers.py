@@ -336,8 +336,9 @@ def test_reference_model_integration_rule(config: VehicleConfig) -> None:
         quat_normalize(quat_multiply(ref.q_ref[:-1], quat_exp(ref.w_ref[1:] * dt))),
         atol=1e-14,
     )
-    # First step: ω_p² Δp = (8, −4, 2) m/s², clipped to a_max = 3 per axis.
-    np.testing.assert_allclose(ref.a_ref[1], [3.0, -3.0, 2.0], atol=1e-12)
+    # First step: ω_p² Δp = (8, −4, 2) m/s², clipped to a_max per axis.
+    a_max = ref_params.a_max
+    np.testing.assert_allclose(ref.a_ref[1], np.clip([8.0, -4.0, 2.0], -a_max, a_max), atol=1e-12)
     assert np.max(np.abs(ref.v_ref)) <= ref_params.v_max + 1e-12
     assert np.max(np.abs(ref.a_ref)) <= ref_params.a_max + 1e-12
     assert np.max(np.linalg.norm(ref.w_ref, axis=-1)) <= ref_params.rate_max + 1e-12

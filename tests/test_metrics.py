@@ -14,6 +14,11 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 import pytest
+from scipy import stats
+from scipy.spatial.transform import Rotation
+
+from fahex_analysis.errors import ConfigError, EmptyWindowError, MissingSignalError
+from fahex_analysis.flightlog import CONTROLLER_COLUMNS, TABLE_COLUMNS, FlightLog, RunId
 from fahex_analysis.metrics import (
     COMPARE_COLUMNS,
     CSV_COLUMNS,
@@ -34,11 +39,6 @@ from fahex_analysis.metrics import (
     welch_interval,
     wrap_deg,
 )
-from scipy import stats
-from scipy.spatial.transform import Rotation
-
-from fahex_analysis.errors import ConfigError, EmptyWindowError, MissingSignalError
-from fahex_analysis.flightlog import CONTROLLER_COLUMNS, TABLE_COLUMNS, FlightLog, RunId
 
 FloatArray = npt.NDArray[np.float64]
 RATE_HZ = 250.0

@@ -137,7 +137,9 @@ def test_every_message_decodes_with_only_the_embedded_schemas(tmp_path: Path) ->
             summary.channels[cid].topic: n for cid, n in stats.channel_message_counts.items()
         }
     assert counts == expected
-    assert {"/vrpn_mocap/fahex/pose", "/fahex/imu", "/fahex/esc", "/fahex/controller"} <= set(counts)
+    assert {"/vrpn_mocap/fahex/pose", "/fahex/imu", "/fahex/esc", "/fahex/controller"} <= set(
+        counts
+    )
 
 
 def test_batches_share_experiment_controller_and_rate() -> None:
@@ -175,7 +177,9 @@ ALL_CASES = [(e, c) for e, conds in CONDITIONS.items() for c in conds]
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["geo", "indi"])
 @pytest.mark.parametrize(("experiment", "condition"), ALL_CASES)
-def test_every_case_flies_stably_full_length(experiment: str, condition: str, controller: str) -> None:
+def test_every_case_flies_stably_full_length(
+    experiment: str, condition: str, controller: str
+) -> None:
     _flies_stably(experiment, controller, condition, 1.0)
 
 

@@ -1,0 +1,231 @@
+"""The disturbance / model-error wrench INDI measures, and load and gust windows found from it.
+
+Δ per tick (spec control.md §7), body axes, from INDI's filtered signals whichever controller flew
+(the log's IMU and ESC, without injected noise): force ``m a_f − F1 u0`` [N], torque
+``J ω̇0 + ω × Jω − F2 u0`` [N·m], with the model (m, J, F1, F2) of the replay's parameters.
+
+Window detection (for logs without load/gust events): the lateral force excess
+``|Δ_xy − b|`` over the hover baseline b (median of the first ``baseline_s``), low-passed, with
+hysteresis (on above ``on_n``, off below ``off_ratio × on_n``); short windows are dropped and
+short gaps merged. For a load (a step-like plateau) the edges are then refined: the onset is the
+last tick before the on-crossing where the excess was below ``edge_fraction`` of the window's
+plateau (median excess inside), the release the last tick before the off-crossing where it was
+above ``1 − edge_fraction`` of it; both are moved back by the filters' group delay 2ζ_c/ω_c.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+from scipy.signal import butter, sosfiltfilt
+
+from fahex_analysis.control import ControllerInputs, ControllerParams
+from fahex_analysis.control.controller import design_filter
+from fahex_analysis.control.law import rotor_input
+from fahex_analysis.errors import ConfigError
+from fahex_analysis.quaternion import cross3
+from fahex_analysis.replay.engine import ReplayResult
+
+Array = NDArray[np.float64]
+WindowKind = Literal["load", "gust", "disturbance"]
+WRENCH_COLUMNS = ("fx", "fy", "fz", "mx", "my", "mz")
+
+
+@dataclass(frozen=True)
+class DisturbanceWrench:
+    """Δ per tick in body axes: t (T,) [s], force (T, 3) [N], torque (T, 3) [N·m]."""
+
+    t: Array
+    force: Array
+    torque: Array
+
+    def to_pandas(self) -> pd.DataFrame:
+        """Columns t, fx, fy, fz [N], mx, my, mz [N·m]."""
+        data = {"t": self.t}
+        values = np.concatenate((self.force, self.torque), axis=1)
+        for j, name in enumerate(WRENCH_COLUMNS):
+            data[name] = np.ascontiguousarray(values[:, j])
+        return pd.DataFrame(data)
+
+    def mean_over(self, t_start: float, t_end: float) -> Array:
+        """Mean [fx, fy, fz, mx, my, mz] over t_start ≤ t < t_end; EmptyWindow → ConfigError."""
+        sel = (self.t >= t_start) & (self.t < t_end)
+        if not np.any(sel):
+            raise ConfigError(f"no wrench sample in [{t_start:.3f} s, {t_end:.3f} s)")
+        return np.asarray(np.concatenate((self.force, self.torque), axis=1)[sel].mean(axis=0))
+
+
+@dataclass(frozen=True)
+class FilteredSignals:
+    """INDI's filtered measurements per tick: a_f (T, 3) [m/s²], ω̇0 (T, 3) [rad/s²], u0 (T, 6)."""
+
+    acc_f: Array
+    w_dot0: Array
+    u0: Array
+
+
+def filtered_signals(inputs: ControllerInputs, params: ControllerParams) -> FilteredSignals:
+    """The log's IMU and ESC through INDI's filter at ``params``' rate (no injected noise)."""
+    filt = design_filter(params)
+    acc_f, _ = filt.filter_series(inputs.acc)
+    _, w_dot0 = filt.filter_series(inputs.gyro)
+    w_f, _ = filt.filter_series(inputs.w_meas)
+    return FilteredSignals(acc_f, w_dot0, rotor_input(w_f))
+
+
+def hover_effectiveness_scale(
+    t: Array, signals: FilteredSignals, params: ControllerParams, baseline_s: float = 0.5
+) -> float:
+    """True / model thrust effectiveness from the hover baseline: median m a_f,z / (F1 u0)_z.
+
+    At hover the vertical force is the rotors' alone, so this ratio estimates the plant's c_f
+    relative to the model's (a scalar; per-rotor differences are not observable from hover).
+    """
+    first = t < t[0] + baseline_s
+    thrust = (signals.u0[first] @ params.model.f1.T)[:, 2]
+    if np.count_nonzero(first) < 2 or not np.all(thrust > 0):
+        raise ConfigError(f"no hover baseline in the first {baseline_s} s to calibrate c_f")
+    measured = params.model.mass_kg * signals.acc_f[first, 2]
+    return float(np.median(measured / thrust))
+
+
+def wrench_from_inputs(
+    t: Array,
+    inputs: ControllerInputs,
+    params: ControllerParams,
+    *,
+    effectiveness_scale: float = 1.0,
+) -> DisturbanceWrench:
+    """Δ from per-tick inputs (T, ...) with INDI's filter at ``params``' rate and its model.
+
+    ``effectiveness_scale`` multiplies F1 and F2 (1: the model's Δ, as the spec defines it;
+    ``hover_effectiveness_scale``: Δ of a hover-calibrated model, i.e. the external wrench).
+    """
+    sig = filtered_signals(inputs, params)
+    model = params.model
+    inertia = model.inertia_kg_m2
+    u0 = effectiveness_scale * sig.u0
+    force = model.mass_kg * sig.acc_f - u0 @ model.f1.T
+    jw = inputs.w @ inertia.T
+    torque = sig.w_dot0 @ inertia.T + cross3(inputs.w, jw) - u0 @ model.f2.T
+    return DisturbanceWrench(t=np.asarray(t, dtype=np.float64), force=force, torque=torque)
+
+
+def disturbance_wrench(
+    result: ReplayResult, *, calibrate: bool = False, baseline_s: float = 0.5
+) -> DisturbanceWrench:
+    """Δ over a replay's ticks with its first controller's model (``calibrate``: c_f from hover)."""
+    params = result.controllers[0].params
+    scale = 1.0
+    if calibrate:
+        sig = filtered_signals(result.inputs, params)
+        scale = hover_effectiveness_scale(result.t, sig, params, baseline_s)
+    return wrench_from_inputs(result.t, result.inputs, params, effectiveness_scale=scale)
+
+
+@dataclass(frozen=True)
+class DetectedWindow:
+    """A detected disturbance window [t_start, t_end) [s] and its mean lateral force [N]."""
+
+    kind: WindowKind
+    t_start: float
+    t_end: float
+    force_n: float  # median lateral force excess inside
+
+    def summary(self) -> dict[str, object]:
+        """A JSON-ready dict."""
+        return {
+            "kind": self.kind,
+            "t_start": self.t_start,
+            "t_end": self.t_end,
+            "force_n": self.force_n,
+        }
+
+
+def _lowpass(x: Array, dt: float, cutoff_hz: float) -> Array:
+    nyq = 0.5 / dt
+    if cutoff_hz >= 0.9 * nyq or len(x) < 16:
+        return x.copy()
+    sos = butter(2, cutoff_hz / nyq, output="sos")
+    # Zero phase, so smoothing moves no edge; the filters' own delay is removed separately.
+    return np.asarray(sosfiltfilt(sos, x, axis=0))
+
+
+def _runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """Index ranges [i, j) where mask is True."""
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+
+
+def lateral_excess(wrench: DisturbanceWrench, baseline_s: float = 0.5) -> Array:
+    """|Δ_xy − b| [N] per tick, b the median lateral force over the first ``baseline_s``."""
+    first = wrench.t < wrench.t[0] + baseline_s
+    if np.count_nonzero(first) < 2:
+        raise ConfigError(f"baseline of {baseline_s} s holds fewer than 2 wrench samples")
+    base = np.median(wrench.force[first, :2], axis=0)
+    return np.asarray(np.linalg.norm(wrench.force[:, :2] - base, axis=1))
+
+
+def detect_windows(
+    wrench: DisturbanceWrench,
+    kind: WindowKind = "load",
+    *,
+    filter_delay_s: float = 0.02,
+    baseline_s: float = 0.5,
+    on_n: float = 1.5,
+    off_ratio: float = 0.5,
+    smooth_hz: float = 10.0,
+    min_duration_s: float = 0.2,
+    merge_gap_s: float = 0.1,
+    edge_fraction: float = 0.1,
+) -> list[DetectedWindow]:
+    """Windows where the lateral disturbance force stands out from hover (see module doc).
+
+    ``filter_delay_s`` is the INDI filter's group delay 2ζ_c/ω_c (0.02 s for the defaults).
+    """
+    if not 0 < off_ratio <= 1 or not on_n > 0:
+        raise ConfigError(f"need on_n > 0 and 0 < off_ratio ≤ 1, got {on_n}, {off_ratio}")
+    t = wrench.t
+    if len(t) < 3:
+        return []
+    dt = float(np.median(np.diff(t)))
+    raw = lateral_excess(wrench, baseline_s)
+    excess = _lowpass(raw, dt, smooth_hz)
+    # Hysteresis: on above on_n, stays on until below off_ratio × on_n.
+    state = np.zeros(len(t), dtype=bool)
+    active = False
+    off = off_ratio * on_n
+    for i, x in enumerate(excess):  # one pass, sequential by nature
+        active = x > on_n if not active else x > off
+        state[i] = active
+    spans = _runs(state)
+    merged: list[list[int]] = []
+    for i, j in spans:
+        if merged and t[i] - t[merged[-1][1] - 1] <= merge_gap_s:
+            merged[-1][1] = j
+        else:
+            merged.append([i, j])
+    out: list[DetectedWindow] = []
+    for i, j in merged:
+        if t[j - 1] - t[i] < min_duration_s:
+            continue
+        plateau = float(np.median(excess[i:j]))
+        start, end = i, j
+        if kind == "load":
+            below = np.flatnonzero(excess[:i] < edge_fraction * plateau)
+            start = int(below[-1]) + 1 if len(below) else i
+            above = np.flatnonzero(excess[:j] > (1.0 - edge_fraction) * plateau)
+            end = int(above[-1]) + 1 if len(above) else j
+        t_start = float(t[start]) - filter_delay_s
+        t_end = float(t[min(end, len(t) - 1)]) - filter_delay_s
+        out.append(DetectedWindow(kind, max(t_start, float(t[0])), t_end, plateau))
+    return out
+
+
+def filter_delay_s(params: ControllerParams) -> float:
+    """Group delay at low frequency of INDI's second-order filter, 2ζ_c/ω_c [s]."""
+    return 2.0 * params.filter.zeta_c / params.filter.w_c

@@ -1,0 +1,189 @@
+"""The product's main job: logs → ingest (cached) → metrics → report folder.
+
+``analyse_log`` is the per-run work (ingest, error signals, per-run metrics, the series a figure
+would plot); it runs in worker processes. ``build_report`` groups the results by case, picks the
+representative run of each case (the run whose mean position error is closest to the case
+median, ties to the lowest run index) and writes the report atomically.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+import fahex_analysis
+from fahex_analysis.errors import ConfigError
+from fahex_analysis.flightlog import FlightLog, RunId
+from fahex_analysis.ingest.load import load_flightlog
+from fahex_analysis.metrics import CampaignMetrics, RunMetrics, run_metrics
+from fahex_analysis.metrics.windows import Window as MetricWindow
+from fahex_analysis.report.figures import (
+    Case,
+    RunSeries,
+    Window,
+    representative_run,
+    run_series_from_flightlog,
+)
+from fahex_analysis.report.outputs import ReportOptions, ReportPaths, write_report
+
+LOG_SUFFIXES = (".mcap", ".bag", ".tlog", ".bin", ".ulg", ".db3")
+
+
+@dataclass(frozen=True)
+class LogAnalysis:
+    """What one run contributes to a report."""
+
+    run: RunId
+    metrics: RunMetrics
+    series: RunSeries
+    windows: tuple[Window, ...]
+    log_hashes: dict[str, str]  # file name → sha256
+    warnings: tuple[str, ...]
+
+
+@dataclass
+class ReportBuild:
+    """The outcome of ``build_report``."""
+
+    paths: ReportPaths | None
+    metrics_df: pd.DataFrame
+    campaign: CampaignMetrics
+    log_hashes: dict[str, str]
+    warnings: list[str] = field(default_factory=list)
+
+
+def group_run_files(paths: Sequence[Path]) -> list[tuple[Path, ...]]:
+    """Files of one run share a stem (``run.mcap`` + ``run.tlog``): group them, keep order."""
+    groups: dict[str, list[Path]] = {}
+    for path in paths:
+        stem = path.name if path.is_dir() else path.stem
+        groups.setdefault(stem, []).append(path)
+    return [tuple(g) for g in groups.values()]
+
+
+def _shading(windows: Sequence[MetricWindow]) -> tuple[Window, ...]:
+    out: list[Window] = []
+    for w in windows:
+        label = str(w.axis) if w.axis is not None else str(w.kind)
+        out.append((label, float(w.t_start), float(w.t_end)))
+    return tuple(out)
+
+
+def analyse_flightlog(log: FlightLog, log_hashes: dict[str, str]) -> LogAnalysis:
+    """Per-run metrics, plotted series and shading windows of an ingested run."""
+    if log.run is None:
+        sources = ", ".join(log_hashes) or "?"
+        raise ConfigError(
+            f"{sources}: cannot tell which run this is (no fahex_run metadata, the file name is not "
+            "exp<N>_<controller>_<condition>_run<NN>, and no manifest): rename it or add a manifest"
+        )
+    metrics = run_metrics(log)
+    series = run_series_from_flightlog(
+        log, t_start_s=metrics.window.t_start, t_end_s=metrics.window.t_end
+    )
+    windows = _shading((*metrics.steps, *metrics.loads, *metrics.gusts))
+    return LogAnalysis(
+        log.run, metrics, series, windows, log_hashes, tuple(log.provenance.warnings)
+    )
+
+
+def analyse_log(
+    paths: tuple[Path, ...], cache_dir: Path | None = None, use_cache: bool = True
+) -> LogAnalysis:
+    """Ingest one run's files (cached) and analyse it."""
+    log = load_flightlog(list(paths), cache_dir=cache_dir, use_cache=use_cache)
+    hashes = {Path(str(s["path"])).name: str(s["sha256"]) for s in log.provenance.sources}
+    return analyse_flightlog(log, hashes)
+
+
+def _analyse_star(args: tuple[tuple[Path, ...], Path | None, bool]) -> LogAnalysis:
+    return analyse_log(*args)
+
+
+def analyse_logs(
+    paths: Sequence[Path],
+    *,
+    jobs: int = 1,
+    cache_dir: Path | None = None,
+    use_cache: bool = True,
+    on_done: Callable[[LogAnalysis], None] | None = None,
+) -> list[LogAnalysis]:
+    """Analyse every run of ``paths`` (grouped by stem), in parallel when ``jobs`` > 1."""
+    groups = group_run_files(paths)
+    if not groups:
+        raise ConfigError("no logs given")
+    work = [(g, cache_dir, use_cache) for g in groups]
+    results: list[LogAnalysis] = []
+    if jobs <= 1:
+        for item in work:
+            results.append(_analyse_star(item))
+            if on_done is not None:
+                on_done(results[-1])
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for result in pool.map(_analyse_star, work):
+                results.append(result)
+                if on_done is not None:
+                    on_done(result)
+    seen: dict[RunId, str] = {}
+    for r in results:
+        if r.run in seen:
+            raise ConfigError(f"run {r.run.stem} given twice ({seen[r.run]} and {r.log_hashes})")
+        seen[r.run] = str(r.log_hashes)
+    return results
+
+
+def build_report(
+    analyses: Sequence[LogAnalysis],
+    out_dir: Path | None,
+    *,
+    options: ReportOptions | None = None,
+    extra_provenance: dict[str, Any] | None = None,
+) -> ReportBuild:
+    """Campaign statistics of ``analyses`` and, when ``out_dir`` is given, the report folder."""
+    runs = sorted(analyses, key=lambda a: a.run)
+    campaign = CampaignMetrics.from_runs([a.metrics for a in runs])
+    metrics_df = campaign.to_pandas()
+    log_hashes: dict[str, str] = {}
+    for a in runs:
+        log_hashes.update(a.log_hashes)
+    warnings = [f"{a.run.stem}: {w}" for a in runs for w in a.warnings]
+    if out_dir is None:
+        return ReportBuild(None, metrics_df, campaign, log_hashes, warnings)
+
+    by_case: dict[Case, list[LogAnalysis]] = {}
+    for a in runs:
+        by_case.setdefault(a.run.case, []).append(a)
+    series: dict[Case, RunSeries] = {}
+    windows: dict[Case, tuple[Window, ...]] = {}
+    for case, members in by_case.items():
+        chosen = representative_run({a.run.run: a.metrics.e_pos.mean for a in members})
+        rep = next(a for a in members if a.run.run == chosen)
+        series[case] = rep.series
+        windows[case] = rep.windows
+    provenance = {
+        "tool": f"fahex-analysis {fahex_analysis.__version__}",
+        "log_hashes": log_hashes,
+        "representative_run_rule": "run whose mean position error is closest to the case median",
+        **(extra_provenance or {}),
+    }
+    comparisons = campaign.compare()
+    paths = write_report(
+        out_dir,
+        metrics_df=metrics_df,
+        run_series_by_case=series,
+        windows_by_case=windows,
+        provenance=provenance,
+        metrics_json_extra={
+            "campaign": campaign.to_json_dict(),
+            "comparisons": comparisons.to_dict(orient="records"),
+        },
+        options=options,
+    )
+    warnings.extend(paths.warnings)
+    return ReportBuild(paths, metrics_df, campaign, log_hashes, warnings)
