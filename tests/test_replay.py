@@ -164,4 +164,30 @@ def test_missing_table_and_bad_options_are_user_errors(logs: dict[str, FlightLog
 
 
 def test_cli_writes_outputs(logs: dict[str, FlightLog], tmp_path: Path) -> None:
-    pytest.importorskip("fahex_analysis.cli.replay")
+    import json
+
+    import pandas as pd
+    from mcap.reader import make_reader
+
+    from fahex_analysis.cli.replay import main
+
+    log_path = Path(logs["exp2"].provenance.sources[0]["path"])
+    out = tmp_path / "out"
+    rc = main([str(log_path), "--controller", "indi", "--out", str(out), "--mcap",
+               str(tmp_path / "rep.mcap"), "--plot"])  # fmt: skip
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["flown_controller"] == "indi"
+    assert max(summary["residuals"]["indi"]["max_rad_s"]) <= 1e-6
+    (window,) = summary["detected_windows"]
+    assert window["kind"] == "load"
+    commands = pd.read_parquet(out / "commands.parquet")
+    assert len(commands) == len(logs["exp2"].controller)
+    assert list(pd.read_parquet(out / "wrench.parquet").columns) == [
+        "t", "fx", "fy", "fz", "mx", "my", "mz",
+    ]  # fmt: skip
+    assert (out / "residual.png").stat().st_size > 1000
+    with (tmp_path / "rep.mcap").open("rb") as f:
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    assert topics == {"/replay/indi/controller"}
+    assert main([str(tmp_path / "missing.mcap"), "--out", str(out)]) == 2

@@ -1,0 +1,178 @@
+"""fahex-replay: run GEO and/or INDI open-loop on a log; commands, residuals, disturbance wrench.
+
+Writes ``DIR/commands.parquet`` (t, controller, w_cmd_*, u_*, nu_*), ``DIR/wrench.parquet``
+(t, fx, fy, fz [N], mx, my, mz [N·m], body axes), ``DIR/summary.json`` and, with ``--plot``,
+``DIR/residual.png``; ``--mcap`` writes the recomputed controller signals as MCAP on
+``/replay/<controller>/controller`` (with ``both``: one file per controller, ``OUT-geo.mcap``…).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fahex_analysis.cli.common import run_command
+from fahex_analysis.errors import ConfigError
+from fahex_analysis.flightlog import CONTROLLER_COLUMNS, FlightLog
+from fahex_analysis.ingest.load import load_flightlog
+from fahex_analysis.replay.disturbance import detect_windows, disturbance_wrench, filter_delay_s
+from fahex_analysis.replay.engine import ControllerReplay, ReplayResult, replay
+from fahex_analysis.replay.residuals import ResidualReport, residual_report
+
+PROG = "fahex-replay"
+
+
+def _atomic(path: Path, write: Callable[[Path], None]) -> None:
+    """Write via a temporary file in the same folder, then rename into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def controller_table(result: ReplayResult, rep: ControllerReplay) -> pd.DataFrame:
+    """The recomputed signals in the controller-table layout (for MCAP)."""
+    out = rep.output
+    data: dict[str, object] = {"t": result.t, "controller": rep.controller}
+    data["rate_hz"] = np.full(len(result.t), rep.params.rate_hz)
+    ref = np.concatenate(tuple(out.reference), axis=1)
+    blocks = np.concatenate((ref, out.nu, out.u, out.w_cmd), axis=1)
+    for j, name in enumerate(CONTROLLER_COLUMNS[3 : 3 + blocks.shape[1]]):
+        data[name] = np.ascontiguousarray(blocks[:, j])
+    data["saturated"] = np.asarray(out.saturated, dtype=bool)
+    for prefix, block in (("noise", result.inputs.noise), ("y_dot0", out.y_dot0), ("u0", out.u0)):
+        for j in range(6):
+            data[f"{prefix}_{j + 1}"] = np.ascontiguousarray(block[:, j])
+    return pd.DataFrame(data)[CONTROLLER_COLUMNS]
+
+
+def _mcap_paths(out: Path, kinds: Sequence[str]) -> dict[str, Path]:
+    if len(kinds) == 1:
+        return {kinds[0]: out}
+    return {k: out.with_name(f"{out.stem}-{k}{out.suffix or '.mcap'}") for k in kinds}
+
+
+def _write_mcap(result: ReplayResult, log: FlightLog, out: Path) -> list[Path]:
+    from fahex_analysis.logformat.mcap_writer import write_run_mcap
+
+    start_ns = int(log.provenance.metadata.get("time_origin_ns", 0) or 0)
+    paths = _mcap_paths(out, [c.controller for c in result.controllers])
+    for rep in result.controllers:
+        path = paths[rep.controller]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_run_mcap(
+            path,
+            {"controller": controller_table(result, rep)},
+            run=log.run,
+            metadata={"source": "fahex-replay"},
+            start_ns=start_ns,
+            topic_map={"controller": f"/replay/{rep.controller}/controller"},
+        )
+    return list(paths.values())
+
+
+def _plot(result: ReplayResult, log: FlightLog, path: Path) -> None:
+    from fahex_analysis.report.figures import figure_replay_residual
+
+    rep = result.get(result.flown) if result.flown else result.controllers[0]
+    fig = figure_replay_residual(
+        log.controller, rep.to_pandas(result.t), title=f"{result.label}: {rep.controller} replay"
+    )
+    _atomic(path, lambda p: fig.savefig(p, format="png", dpi=150))
+
+
+def _body(args: argparse.Namespace) -> int:
+    if not args.log.exists():
+        raise ConfigError(f"log not found: {args.log}")
+    log = load_flightlog(args.log)
+    result = replay(
+        log,
+        args.controller,
+        cf_scale=args.cf_scale,
+        rate_hz=args.rate,
+        injected_noise=not args.no_injected_noise,
+    )
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    commands = result.to_pandas()
+    _atomic(out / "commands.parquet", lambda p: commands.to_parquet(p, index=False))
+    wrench = disturbance_wrench(result)
+    _atomic(out / "wrench.parquet", lambda p: wrench.to_pandas().to_parquet(p, index=False))
+
+    reports: list[ResidualReport] = []
+    if result.logged_w_cmd is not None:
+        reports = [residual_report(result, c.controller) for c in result.controllers]
+    experiment = log.run.experiment if log.run else ""
+    kind = {"exp2": "load", "exp3": "gust"}.get(experiment, "disturbance")
+    calibrated = disturbance_wrench(result, calibrate=True)
+    windows = detect_windows(
+        calibrated,
+        kind,  # type: ignore[arg-type]
+        filter_delay_s=filter_delay_s(result.controllers[0].params),
+    )
+    summary = {
+        "log": result.label,
+        "run": log.run.stem if log.run else None,
+        "flown_controller": result.flown,
+        "ticks": len(result.t),
+        "ticks_logged": result.ticks_logged,
+        "residuals": {r.controller: r.summary() for r in reports},
+        "detected_windows": [w.summary() for w in windows],
+    }
+    text = json.dumps(summary, indent=2, allow_nan=False, default=float)
+    _atomic(out / "summary.json", lambda p: p.write_text(text + "\n"))
+    if args.plot and result.logged_w_cmd is not None:
+        _plot(result, log, out / "residual.png")
+    written = _write_mcap(result, log, args.mcap) if args.mcap else []
+
+    print(f"{result.label}: {len(result.t)} ticks, flown {result.flown or 'unknown'}")
+    for r in reports:
+        div = r.divergence
+        where = (
+            "no divergence"
+            if div is None
+            else f"first divergence at t={div.t:.3f} s (rotor {div.rotor}, "
+            f"{div.abs_dw_rad_s:.3g} rad/s, input: {div.input_group or 'unexplained'})"
+        )
+        print(f"  {r.controller}: max |Δw| {max(r.max_rad_s):.3g} rad/s, {where}")
+    for w in windows:
+        print(f"  {w.kind} window {w.t_start:.3f}–{w.t_end:.3f} s, {w.force_n:.2f} N lateral")
+    for p in written:
+        print(f"  wrote {p}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of fahex-replay."""
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument("log", type=Path, help="log file (MCAP, bag, …)")
+    parser.add_argument("--controller", choices=("geo", "indi", "both"), default="both")
+    parser.add_argument("--cf-scale", type=float, default=None, help="model c_f scale")
+    parser.add_argument("--rate", type=float, default=None, help="controller rate [Hz]")
+    parser.add_argument("--no-injected-noise", action="store_true")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--mcap", type=Path, default=None, help="MCAP of recomputed signals")
+    parser.add_argument("--plot", action="store_true", help="write residual.png")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of fahex-replay."""
+    return run_command(PROG, build_parser(), _body, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
