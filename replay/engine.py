@@ -125,12 +125,12 @@ def resolve_cf_scale(flightlog: FlightLog) -> float:
 def flown_controller(flightlog: FlightLog) -> ControllerKind | None:
     """The controller that flew: the run identity, else the controller table's name column."""
     if flightlog.run is not None and flightlog.run.controller in CONTROLLER_KINDS:
-        return flightlog.run.controller  # type: ignore[return-value]
+        return flightlog.run.controller
     ctrl = flightlog.controller
     if len(ctrl) and "controller" in ctrl.columns:
         name = str(ctrl["controller"].iloc[0])
         if name in CONTROLLER_KINDS:
-            return name  # type: ignore[return-value]
+            return name
     return None
 
 
@@ -138,7 +138,7 @@ def _kinds(choice: str) -> tuple[ControllerKind, ...]:
     if choice == "both":
         return CONTROLLER_KINDS
     if choice in CONTROLLER_KINDS:
-        return (choice,)  # type: ignore[return-value]
+        return (choice,)
     raise ConfigError(f"unknown controller '{choice}'; expected geo, indi or both")
 
 

@@ -183,7 +183,7 @@ def attribute(
             fit = r - jac @ delta
             explained = max(0.0, 1.0 - float(fit @ fit) / r_norm2)
             jump = float(np.linalg.norm(delta / sigma))
-            candidates.append((explained, jump, group, mode))  # type: ignore[arg-type]
+            candidates.append((explained, jump, group, mode))
             scores[group] = max(scores[group], explained)
     best = max(c[0] for c in candidates)
     if best < MIN_EXPLAINED:

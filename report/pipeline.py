@@ -79,8 +79,9 @@ def analyse_flightlog(log: FlightLog, log_hashes: dict[str, str]) -> LogAnalysis
     if log.run is None:
         sources = ", ".join(log_hashes) or "?"
         raise ConfigError(
-            f"{sources}: cannot tell which run this is (no fahex_run metadata, the file name is not "
-            "exp<N>_<controller>_<condition>_run<NN>, and no manifest): rename it or add a manifest"
+            f"{sources}: cannot tell which run this is (no fahex_run metadata, the file name is "
+            "not exp<N>_<controller>_<condition>_run<NN>, and no manifest): rename it or add a "
+            "manifest"
         )
     metrics = run_metrics(log)
     series = run_series_from_flightlog(

@@ -132,7 +132,11 @@ def _body(args: argparse.Namespace) -> int:
         "detected_windows": [w.summary() for w in windows],
     }
     text = json.dumps(summary, indent=2, allow_nan=False, default=float)
-    _atomic(out / "summary.json", lambda p: p.write_text(text + "\n"))
+
+    def write_summary(p: Path) -> None:
+        p.write_text(text + "\n")
+
+    _atomic(out / "summary.json", write_summary)
     if args.plot and result.logged_w_cmd is not None:
         _plot(result, log, out / "residual.png")
     written = _write_mcap(result, log, args.mcap) if args.mcap else []

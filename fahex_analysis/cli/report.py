@@ -102,7 +102,11 @@ def _body(args: argparse.Namespace) -> int:
         print(f"{PROG}: wrote {len(build.metrics_df)} expected numbers to {args.write_expected}")
     if args.check is not None:
         result = check_expected(
-            build.metrics_df, args.check, log_hashes=build.log_hashes, rtol=args.rtol, atol=args.atol
+            build.metrics_df,
+            args.check,
+            log_hashes=build.log_hashes,
+            rtol=args.rtol,
+            atol=args.atol,
         )
         if result.ok:
             print(f"{PROG}: check passed: {result.summary()}")

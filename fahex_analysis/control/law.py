@@ -17,6 +17,7 @@ from fahex_analysis.control.params import Gains
 from fahex_analysis.control.reference import Reference
 from fahex_analysis.quaternion import (
     cross3,
+    matrix_from_quaternion,
     quat_conjugate,
     quat_multiply,
     quat_rotate,
@@ -85,9 +86,13 @@ def attitude_error(q: Array, q_ref: Array) -> Array:
 def pseudo_controls(p: Array, v: Array, q: Array, w: Array, ref: Reference, gains: Gains) -> Array:
     """ν = [ν_p (world, m/s²); ν_att (body, rad/s²)]; (..., 6)."""
     nu_p = ref.a_ref + gains.k_p * (ref.p_ref - p) + gains.k_v * (ref.v_ref - v)
-    e_r = attitude_error(q, ref.q_ref)
-    w_ref_body = quat_rotate_inverse(q, quat_rotate(ref.q_ref, ref.w_ref))
-    dw_ref_body = quat_rotate_inverse(q, quat_rotate(ref.q_ref, ref.dw_ref))
+    e_q = quat_multiply(quat_conjugate(q), ref.q_ref)
+    sign = np.where(e_q[..., :1] < 0.0, -1.0, 1.0)
+    e_r = 2.0 * sign * e_q[..., 1:]
+    # R(q)ᵀ R(q_ref) = R(q⁻¹ ⊗ q_ref): the reference's rates seen in the current body frame.
+    rel = matrix_from_quaternion(e_q)
+    w_ref_body = matvec(rel, ref.w_ref)
+    dw_ref_body = matvec(rel, ref.dw_ref)
     nu_att = gains.k_q * e_r + gains.k_w * (w_ref_body - w) + dw_ref_body
     return np.concatenate((nu_p, nu_att), axis=-1)
 
