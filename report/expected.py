@@ -182,13 +182,23 @@ def read_expected(path: Path | str) -> dict[str, Any]:
     return doc
 
 
-def _refuse_other_logs(path: Path, recorded: Mapping[str, str], given: Mapping[str, str]) -> None:
-    rec = Counter(v.lower() for v in recorded.values())
-    got = Counter(v.lower() for v in given.values())
+def _refuse_other_logs(
+    path: Path, recorded: Mapping[str, str], given: Mapping[str, str], match_by: str = "content"
+) -> None:
+    if match_by == "name":
+        rec = Counter(recorded.keys())
+        got = Counter(given.keys())
+    else:
+        rec = Counter(v.lower() for v in recorded.values())
+        got = Counter(v.lower() for v in given.values())
     if rec == got:
         return
-    new = [name for name, h in sorted(given.items()) if h.lower() not in rec]
-    gone = [name for name, h in sorted(recorded.items()) if h.lower() not in got]
+
+    def key(name: str, digest: str) -> str:
+        return name if match_by == "name" else digest.lower()
+
+    new = [name for name, h in sorted(given.items()) if key(name, h) not in rec]
+    gone = [name for name, h in sorted(recorded.items()) if key(name, h) not in got]
     parts = [f"recorded from {sum(rec.values())} logs, given {sum(got.values())}"]
     if new:
         parts.append(f"{len(new)} given log(s) not among the recorded ones (e.g. {new[0]})")
@@ -224,17 +234,22 @@ def check_expected(
     log_hashes: Mapping[str, str],
     rtol: float = DEFAULT_RTOL,
     atol: float = DEFAULT_ATOL,
+    match_logs_by: str = "content",
 ) -> CheckResult:
     """Compare every number of ``metrics_df`` with the expected file at ``path``.
 
-    Raises CheckError when the file is unreadable or was recorded from other logs (compared by
-    content hash). Missing (expected, not computed) and extra rows are drifts too.
+    Raises CheckError when the file is unreadable or was recorded from other logs: compared by
+    content hash (``match_logs_by="content"``), or by file name (``"name"``: for CI, which flies
+    the same seeded campaign again and may get other last bits on another CPU). Missing
+    (expected, not computed) and extra rows are drifts too.
     """
+    if match_logs_by not in ("content", "name"):
+        raise ConfigError(f"match_logs_by must be 'content' or 'name', got {match_logs_by!r}")
     if rtol < 0 or atol < 0 or math.isnan(rtol) or math.isnan(atol):
         raise ConfigError(f"tolerances must be non-negative, got rtol={rtol!r}, atol={atol!r}")
     p = Path(path)
     doc = read_expected(p)
-    _refuse_other_logs(p, doc["logs"]["sha256"], log_hashes)
+    _refuse_other_logs(p, doc["logs"]["sha256"], log_hashes, match_logs_by)
     expected = {_key(m): m for m in doc["metrics"]}
     got = {_key(m): m for m in metrics_records(metrics_df)}
     drifts: list[Drift] = []

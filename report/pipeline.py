@@ -22,14 +22,17 @@ from fahex_analysis.flightlog import FlightLog, RunId
 from fahex_analysis.ingest.load import load_flightlog
 from fahex_analysis.metrics import CampaignMetrics, RunMetrics, run_metrics
 from fahex_analysis.metrics.windows import Window as MetricWindow
+from fahex_analysis.replay import detect_windows, disturbance_wrench, replay, residual_report
 from fahex_analysis.report.figures import (
     Case,
     RunSeries,
     Window,
+    figure_disturbance,
+    figure_replay_residual,
     representative_run,
     run_series_from_flightlog,
 )
-from fahex_analysis.report.outputs import ReportOptions, ReportPaths, write_report
+from fahex_analysis.report.outputs import ExtraFigure, ReportOptions, ReportPaths, write_report
 
 LOG_SUFFIXES = (".mcap", ".bag", ".tlog", ".bin", ".ulg", ".db3")
 
@@ -44,6 +47,9 @@ class LogAnalysis:
     windows: tuple[Window, ...]
     log_hashes: dict[str, str]  # file name → sha256
     warnings: tuple[str, ...]
+    paths: tuple[Path, ...] = ()
+    residual: dict[str, object] | None = None  # replay of the flown controller vs the log
+    detected: tuple[tuple[str, float, float], ...] = ()  # windows found by replay, not events
 
 
 @dataclass
@@ -74,8 +80,19 @@ def _shading(windows: Sequence[MetricWindow]) -> tuple[Window, ...]:
     return tuple(out)
 
 
-def analyse_flightlog(log: FlightLog, log_hashes: dict[str, str]) -> LogAnalysis:
-    """Per-run metrics, plotted series and shading windows of an ingested run."""
+def _has_events(log: FlightLog, names: tuple[str, ...]) -> bool:
+    events = log.events
+    return bool(len(events)) and bool(events["name"].isin(names).any())
+
+
+def analyse_flightlog(
+    log: FlightLog, log_hashes: dict[str, str], paths: tuple[Path, ...] = ()
+) -> LogAnalysis:
+    """Per-run metrics, replay residuals, plotted series and shading windows of a run.
+
+    Load (exp2) and gust (exp3) windows come from the log's events; without them, from the
+    disturbance wrench that the replay estimates (``replay.detect_windows``).
+    """
     if log.run is None:
         sources = ", ".join(log_hashes) or "?"
         raise ConfigError(
@@ -83,13 +100,34 @@ def analyse_flightlog(log: FlightLog, log_hashes: dict[str, str]) -> LogAnalysis
             "not exp<N>_<controller>_<condition>_run<NN>, and no manifest): rename it or add a "
             "manifest"
         )
-    metrics = run_metrics(log)
+    run = log.run
+    residual: dict[str, object] | None = None
+    detected: list[tuple[str, float, float]] = []
+    loads = gusts = None
+    if len(log.controller):
+        flown = replay(log, controller=run.controller)
+        residual = residual_report(flown, run.controller).summary()
+        if run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off")):
+            loads = detect_windows(disturbance_wrench(flown, calibrate=True), "load")
+            detected = [("load", float(w.t_start), float(w.t_end)) for w in loads]
+        if run.experiment == "exp3" and not _has_events(log, ("gust_on", "gust_off")):
+            gusts = detect_windows(disturbance_wrench(flown, calibrate=True), "gust")
+            detected = [("gust", float(w.t_start), float(w.t_end)) for w in gusts]
+    metrics = run_metrics(log, detected_loads=loads, detected_gusts=gusts)
     series = run_series_from_flightlog(
         log, t_start_s=metrics.window.t_start, t_end_s=metrics.window.t_end
     )
     windows = _shading((*metrics.steps, *metrics.loads, *metrics.gusts))
     return LogAnalysis(
-        log.run, metrics, series, windows, log_hashes, tuple(log.provenance.warnings)
+        run,
+        metrics,
+        series,
+        windows,
+        log_hashes,
+        tuple(log.provenance.warnings),
+        paths,
+        residual,
+        tuple(detected),
     )
 
 
@@ -99,7 +137,7 @@ def analyse_log(
     """Ingest one run's files (cached) and analyse it."""
     log = load_flightlog(list(paths), cache_dir=cache_dir, use_cache=use_cache)
     hashes = {Path(str(s["path"])).name: str(s["sha256"]) for s in log.provenance.sources}
-    return analyse_flightlog(log, hashes)
+    return analyse_flightlog(log, hashes, paths)
 
 
 def _analyse_star(args: tuple[tuple[Path, ...], Path | None, bool]) -> LogAnalysis:
@@ -145,6 +183,8 @@ def build_report(
     *,
     options: ReportOptions | None = None,
     extra_provenance: dict[str, Any] | None = None,
+    cache_dir: Path | None = None,
+    use_cache: bool = True,
 ) -> ReportBuild:
     """Campaign statistics of ``analyses`` and, when ``out_dir`` is given, the report folder."""
     runs = sorted(analyses, key=lambda a: a.run)
@@ -174,17 +214,70 @@ def build_report(
         **(extra_provenance or {}),
     }
     comparisons = campaign.compare()
+    extra = _replay_figures(by_case, series, cache_dir, use_cache)
     paths = write_report(
         out_dir,
         metrics_df=metrics_df,
         run_series_by_case=series,
         windows_by_case=windows,
         provenance=provenance,
+        extra_figures=extra,
         metrics_json_extra={
             "campaign": campaign.to_json_dict(),
             "comparisons": comparisons.to_dict(orient="records"),
+            "replay": {
+                a.run.stem: {"residual": a.residual, "detected_windows": list(a.detected)}
+                for a in runs
+            },
         },
         options=options,
     )
     warnings.extend(paths.warnings)
     return ReportBuild(paths, metrics_df, campaign, log_hashes, warnings)
+
+
+def _representative(members: list[LogAnalysis], chosen: RunSeries) -> LogAnalysis:
+    return next(a for a in members if a.series is chosen)
+
+
+def _replay_figures(
+    by_case: dict[Case, list[LogAnalysis]],
+    series: dict[Case, RunSeries],
+    cache_dir: Path | None,
+    use_cache: bool,
+) -> dict[str, ExtraFigure]:
+    """The replay residual of one representative run and exp2's disturbance wrench.
+
+    The per-run work keeps only summaries; the two plotted runs are replayed again here from
+    the (cached) ingest, which is cheaper than shipping every run's commands between processes.
+    """
+    figures: dict[str, ExtraFigure] = {}
+    cases = sorted(c for c, members in by_case.items() if members[0].paths)
+    if not cases:
+        return figures
+    first = _representative(by_case[cases[0]], series[cases[0]])
+    log = load_flightlog(list(first.paths), cache_dir=cache_dir, use_cache=use_cache)
+    if len(log.controller):
+        result = replay(log, controller=first.run.controller)
+        recomputed = result.get(first.run.controller).to_pandas(result.t)
+        logged = log.controller[["t", *[f"w_cmd_{i}" for i in range(1, 7)]]]
+        figures["replay_residual"] = ExtraFigure(
+            figure_replay_residual(logged, recomputed, title=first.run.stem),
+            f"Replay of {first.run.stem}: logged vs recomputed rotor commands "
+            "(the controller that flew, recomputed open-loop from the logged inputs).",
+        )
+    exp2 = [c for c in cases if c[0] == "exp2"]
+    if exp2:
+        case = ("exp2", "indi", "nominal") if ("exp2", "indi", "nominal") in exp2 else exp2[0]
+        rep = _representative(by_case[case], series[case])
+        log = load_flightlog(list(rep.paths), cache_dir=cache_dir, use_cache=use_cache)
+        if len(log.controller):
+            wrench = disturbance_wrench(replay(log, controller=rep.run.controller), calibrate=True)
+            loads = [w for w in rep.windows if w[0] == "load"]
+            figures["disturbance_exp2"] = ExtraFigure(
+                figure_disturbance(wrench.to_pandas(), loads, title=rep.run.stem),
+                f"Disturbance wrench estimated by replay (INDI's filtered measurements, c_f "
+                f"calibrated at hover) on {rep.run.stem}, against the known load "
+                "(4.905 N, 0.638 N·m); shaded: loaded window.",
+            )
+    return figures

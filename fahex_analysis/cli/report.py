@@ -50,6 +50,13 @@ def build_parser() -> argparse.ArgumentParser:
     add("--check", type=Path, default=None, help="compare the metrics with an expected file")
     add("--rtol", type=float, default=1e-6, help="relative tolerance of --check (default 1e-6)")
     add("--atol", type=float, default=1e-9, help="absolute tolerance of --check (default 1e-9)")
+    add(
+        "--match-logs-by",
+        choices=("content", "name"),
+        default="content",
+        help="--check refuses other logs than recorded, compared by content hash (default) or "
+        "by file name (CI re-flying a seeded campaign, where last bits may differ per CPU)",
+    )
     add("--quiet", action="store_true", help="no progress bar")
     add("--debug", action="store_true", help="show tracebacks of errors")
     return parser
@@ -86,7 +93,9 @@ def _body(args: argparse.Namespace) -> int:
     )
     options = ReportOptions(build_pdf=not args.no_pdf)
     out = None if args.no_report else args.out
-    build = build_report(analyses, out, options=options)
+    build = build_report(
+        analyses, out, options=options, cache_dir=args.cache_dir, use_cache=not args.no_cache
+    )
     for warning in build.warnings[:20]:
         print(f"{PROG}: warning: {warning}", file=sys.stderr)
     if len(build.warnings) > 20:
@@ -107,6 +116,7 @@ def _body(args: argparse.Namespace) -> int:
             log_hashes=build.log_hashes,
             rtol=args.rtol,
             atol=args.atol,
+            match_logs_by=args.match_logs_by,
         )
         if result.ok:
             print(f"{PROG}: check passed: {result.summary()}")
