@@ -125,6 +125,21 @@ def test_report_cli_writes_the_report_and_checks_it(
     assert "e_pos" in printed.out and target["experiment"] in printed.out
 
 
+def test_check_refuses_other_logs_unless_matched_by_name(
+    flown: list[tuple[SimResult, Path]], tmp_path: Path
+) -> None:
+    logs = [str(p) for _, p in flown[:2]]
+    expected = tmp_path / "expected.json"
+    cache = ["--cache-dir", str(tmp_path / "cache"), "--quiet", "--no-report"]
+    assert report_main([*logs, "--write-expected", str(expected), *cache]) == 0
+    doc = json.loads(expected.read_text())
+    # As if recorded on another CPU: same runs, other bytes.
+    doc["logs"]["sha256"] = {name: "0" * 64 for name in doc["logs"]["sha256"]}
+    expected.write_text(json.dumps(doc))
+    assert report_main([*logs, "--check", str(expected), *cache]) == 2
+    assert report_main([*logs, "--check", str(expected), "--match-logs-by", "name", *cache]) == 0
+
+
 def test_report_cli_one_line_error_for_a_non_log(tmp_path: Path) -> None:
     bad = tmp_path / "exp1_geo_nominal_run01.mcap"
     bad.write_text("not a log at all\n")
