@@ -2,24 +2,16 @@
 
 One place for the wording: captions, report.tex, index.html and metrics.json all read it, so the
 published definition and the machine-readable ``definition`` id never drift apart. The ids point
-into the specification's ``metrics.md``.
+into the specification's ``metrics.md`` and come from the metrics stage (one source).
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
-METRICS_COLUMNS: tuple[str, ...] = (
-    "experiment",
-    "controller",
-    "condition",
-    "metric",
-    "statistic",
-    "value",
-    "unit",
-    "n_runs",
-    "n_samples",
-)
+from fahex_analysis.metrics.campaign import CSV_COLUMNS, DEFINITIONS
+
+METRICS_COLUMNS: tuple[str, ...] = tuple(CSV_COLUMNS)
 """The metrics.csv columns, in their contractual order (report.md, "Identifiers")."""
 
 KEY_COLUMNS: tuple[str, ...] = METRICS_COLUMNS[:5]
@@ -36,47 +28,47 @@ class Definition(NamedTuple):
 
 METRIC_DEFINITIONS: dict[str, Definition] = {
     "dx": Definition(
-        "metrics.md#position-error",
+        DEFINITIONS["dx"],
         "m",
         "|Δx|: absolute x component of the position error e_p = p_ref − p (world frame, Vicon).",
     ),
     "dy": Definition(
-        "metrics.md#position-error",
+        DEFINITIONS["dy"],
         "m",
         "|Δy|: absolute y component of the position error e_p = p_ref − p (world frame, Vicon).",
     ),
     "dz": Definition(
-        "metrics.md#position-error",
+        DEFINITIONS["dz"],
         "m",
         "|Δz|: absolute z component of the position error e_p = p_ref − p (world frame, Vicon).",
     ),
     "e_roll": Definition(
-        "metrics.md#attitude-error",
+        DEFINITIONS["e_roll"],
         "deg",
         "|e_φ|: absolute roll of the attitude error q_ref ⊗ q⁻¹ as intrinsic ZYX Euler angles.",
     ),
     "e_pitch": Definition(
-        "metrics.md#attitude-error",
+        DEFINITIONS["e_pitch"],
         "deg",
         "|e_θ|: absolute pitch of the attitude error q_ref ⊗ q⁻¹ as intrinsic ZYX Euler angles.",
     ),
     "e_yaw": Definition(
-        "metrics.md#attitude-error",
+        DEFINITIONS["e_yaw"],
         "deg",
         "|e_ψ|: absolute yaw of the attitude error q_ref ⊗ q⁻¹ as intrinsic ZYX Euler angles.",
     ),
     "e_lon": Definition(
-        "metrics.md#longitudinal-attitude-error",
+        DEFINITIONS["e_lon"],
         "deg",
         "Longitudinal attitude error √(e_φ² + e_θ²), yaw excluded (exp. 5: angle error).",
     ),
     "e_pos": Definition(
-        "metrics.md#position-error-norm",
+        DEFINITIONS["e_pos"],
         "m",
         "Position error norm ‖e_p‖ = ‖p_ref − p‖.",
     ),
     "rise_roll": Definition(
-        "metrics.md#roll-rise-time",
+        DEFINITIONS["rise_roll"],
         "s",
         "Roll rise time: 10 % to 90 % of each setpoint roll step of at least 2°, mean over steps.",
     ),
@@ -84,32 +76,32 @@ METRIC_DEFINITIONS: dict[str, Definition] = {
 
 STATISTIC_DEFINITIONS: dict[str, Definition] = {
     "mean": Definition(
-        "metrics.md#per-run-statistics",
+        DEFINITIONS["mean"],
         "",
         "Mean over runs of each run's mean of the absolute signal over its evaluation window.",
     ),
     "peak": Definition(
-        "metrics.md#per-run-statistics",
+        DEFINITIONS["peak"],
         "",
         "Mean over runs of each run's maximum of the absolute signal over its evaluation window.",
     ),
     "pooled_mean": Definition(
-        "metrics.md#over-repeated-runs",
+        DEFINITIONS["pooled_mean"],
         "",
         "Mean of the per-sample values of all runs of the case, pooled.",
     ),
     "pooled_std": Definition(
-        "metrics.md#over-repeated-runs",
+        DEFINITIONS["pooled_std"],
         "",
         "Standard deviation (ddof = 1) of the per-sample values of all runs, pooled.",
     ),
     "run_mean": Definition(
-        "metrics.md#over-repeated-runs",
+        DEFINITIONS["run_mean"],
         "",
         "Mean across runs of each run's mean.",
     ),
     "run_std": Definition(
-        "metrics.md#over-repeated-runs",
+        DEFINITIONS["run_std"],
         "",
         "Standard deviation (ddof = 1) across runs of each run's mean.",
     ),

@@ -20,6 +20,7 @@ import pandas as pd
 from scipy.spatial.transform import Rotation
 
 from fahex_analysis.flightlog import TABLE_COLUMNS
+from fahex_analysis.units import rpm_to_rad_s
 
 FieldColumns = Mapping[str, npt.NDArray[np.generic]]
 
@@ -31,9 +32,8 @@ def rpm_from_rad_s(speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
     return (np.asarray(speed, dtype=np.float64) * 60.0 / (2.0 * np.pi)).astype(np.float32)
 
 
-def rad_s_from_rpm(rpm: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    """rpm (any float type) -> rad/s as float64."""
-    return np.asarray(rpm, dtype=np.float64) * (2.0 * np.pi) / 60.0
+# The reader's conversion is the simulator's: one formula, so logged speeds round-trip exactly.
+rad_s_from_rpm = rpm_to_rad_s
 
 
 # Header frame ids the lab's recorder and the simulator write (child frame for Odometry).
