@@ -445,7 +445,7 @@ def load_flightlog(
     paths: Path | str | Sequence[Path | str],
     *,
     topic_map: TopicMap | None = None,
-    cache_dir: Path | None = None,
+    cache_dir: Path | str | None = None,
     use_cache: bool = True,
     required: Sequence[str] = REQUIRED_TABLES,
 ) -> FlightLog:
@@ -460,6 +460,7 @@ def load_flightlog(
     if not path_list:
         raise ValueError("load_flightlog needs at least one log path")
     topic_map = topic_map if topic_map is not None else TopicMap()
+    cache_dir = Path(cache_dir) if cache_dir is not None else None
     required = tuple(required)
     sources = [_source(p) for p in path_list]
     entry: Path | None = None

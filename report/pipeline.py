@@ -86,12 +86,17 @@ def _has_events(log: FlightLog, names: tuple[str, ...]) -> bool:
 
 
 def analyse_flightlog(
-    log: FlightLog, log_hashes: dict[str, str], paths: tuple[Path, ...] = ()
+    log: FlightLog,
+    log_hashes: dict[str, str],
+    paths: tuple[Path, ...] = (),
+    *,
+    residuals: bool = False,
 ) -> LogAnalysis:
-    """Per-run metrics, replay residuals, plotted series and shading windows of a run.
+    """Per-run metrics, plotted series, shading windows and (``residuals``) replay residuals.
 
     Load (exp2) and gust (exp3) windows come from the log's events; without them, from the
-    disturbance wrench that the replay estimates (``replay.detect_windows``).
+    disturbance wrench that the replay estimates (``replay.detect_windows``). The replay runs
+    only when needed: for ``residuals`` or for such a detection.
     """
     if log.run is None:
         sources = ", ".join(log_hashes) or "?"
@@ -104,9 +109,13 @@ def analyse_flightlog(
     residual: dict[str, object] | None = None
     detected: list[tuple[str, float, float]] = []
     loads = gusts = None
-    if len(log.controller):
+    detect = (run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off"))) or (
+        run.experiment == "exp3" and not _has_events(log, ("gust_on", "gust_off"))
+    )
+    if len(log.controller) and (residuals or detect):
         flown = replay(log, controller=run.controller)
-        residual = residual_report(flown, run.controller).summary()
+        if residuals:
+            residual = residual_report(flown, run.controller).summary()
         if run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off")):
             loads = detect_windows(disturbance_wrench(flown, calibrate=True), "load")
             detected = [("load", float(w.t_start), float(w.t_end)) for w in loads]
@@ -132,15 +141,18 @@ def analyse_flightlog(
 
 
 def analyse_log(
-    paths: tuple[Path, ...], cache_dir: Path | None = None, use_cache: bool = True
+    paths: tuple[Path, ...],
+    cache_dir: Path | None = None,
+    use_cache: bool = True,
+    residuals: bool = False,
 ) -> LogAnalysis:
     """Ingest one run's files (cached) and analyse it."""
     log = load_flightlog(list(paths), cache_dir=cache_dir, use_cache=use_cache)
     hashes = {Path(str(s["path"])).name: str(s["sha256"]) for s in log.provenance.sources}
-    return analyse_flightlog(log, hashes, paths)
+    return analyse_flightlog(log, hashes, paths, residuals=residuals)
 
 
-def _analyse_star(args: tuple[tuple[Path, ...], Path | None, bool]) -> LogAnalysis:
+def _analyse_star(args: tuple[tuple[Path, ...], Path | None, bool, bool]) -> LogAnalysis:
     return analyse_log(*args)
 
 
@@ -150,13 +162,14 @@ def analyse_logs(
     jobs: int = 1,
     cache_dir: Path | None = None,
     use_cache: bool = True,
+    residuals: bool = False,
     on_done: Callable[[LogAnalysis], None] | None = None,
 ) -> list[LogAnalysis]:
     """Analyse every run of ``paths`` (grouped by stem), in parallel when ``jobs`` > 1."""
     groups = group_run_files(paths)
     if not groups:
         raise ConfigError("no logs given")
-    work = [(g, cache_dir, use_cache) for g in groups]
+    work = [(g, cache_dir, use_cache, residuals) for g in groups]
     results: list[LogAnalysis] = []
     if jobs <= 1:
         for item in work:
@@ -228,6 +241,7 @@ def build_report(
             "replay": {
                 a.run.stem: {"residual": a.residual, "detected_windows": list(a.detected)}
                 for a in runs
+                if a.residual is not None or a.detected
             },
         },
         options=options,

@@ -64,6 +64,33 @@ def test_ingest_reproduces_every_simulated_table(
                     assert [str(x) for x in g] == [str(x) for x in e], f"{name}.{col}"
 
 
+def test_ingest_with_a_renamed_topic_map(
+    flown: list[tuple[SimResult, Path]], tmp_path: Path
+) -> None:
+    """A lab that renamed its topics: a TOML topic map makes the same tables come out."""
+    from fahex_analysis.ingest.topics import load_topic_map
+    from fahex_analysis.logformat.mcap_writer import write_run_mcap
+
+    toml = tmp_path / "topics.toml"
+    toml.write_text(
+        '[topics]\npose = "/mocap/hex/pose"\nimu = "/kakute/imu"\nesc = "/kakute/esc"\n'
+        'state = "/ekf/odom"\ncontroller = "/ctrl/state"\n'
+    )
+    topics = load_topic_map(toml)
+    result, _ = flown[1]
+    path = tmp_path / f"{result.spec.run.stem}.mcap"
+    write_run_mcap(
+        path, result.tables, run=result.spec.run, metadata=result.metadata,
+        start_ns=result.start_ns, topic_map=topics,
+    )  # fmt: skip
+    log = load_flightlog(path, topic_map=topics, cache_dir=tmp_path)
+    assert log.provenance.message_counts.get("/kakute/imu") == len(result.tables["imu"])
+    for name in ("pose", "imu", "esc", "controller"):
+        pd.testing.assert_frame_equal(
+            log.table(name).reset_index(drop=True), result.tables[name], check_dtype=False
+        )
+
+
 def _direct_position_error(tables: dict[str, pd.DataFrame]) -> tuple[float, float, int]:
     """e_p = p_ref − p at Vicon samples within [experiment_start, experiment_end], computed
     directly from the simulator's arrays (no pandas joins, no project code)."""

@@ -44,6 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
     add("--jobs", type=int, default=1, help="worker processes for the per-log work (default 1)")
     add("--no-cache", action="store_true", help="re-ingest every log, ignore the Parquet cache")
     add("--cache-dir", type=Path, default=None, help="ingest cache (default ~/.cache/fahex)")
+    add(
+        "--residuals",
+        action="store_true",
+        help="replay every run's flown controller and put its residuals in metrics.json",
+    )
     add("--no-report", action="store_true", help="compute metrics only (with --check/--write-…)")
     add("--no-pdf", action="store_true", help="do not run pdflatex even when it is installed")
     add("--write-expected", type=Path, default=None, help="record the metrics as expected values")
@@ -89,7 +94,12 @@ def _body(args: argparse.Namespace) -> int:
         progress.advance(1)
 
     analyses = analyse_logs(
-        logs, jobs=args.jobs, cache_dir=args.cache_dir, use_cache=not args.no_cache, on_done=done
+        logs,
+        jobs=args.jobs,
+        cache_dir=args.cache_dir,
+        use_cache=not args.no_cache,
+        residuals=args.residuals,
+        on_done=done,
     )
     options = ReportOptions(build_pdf=not args.no_pdf)
     out = None if args.no_report else args.out
