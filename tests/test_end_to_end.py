@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from scipy.spatial.transform import Rotation
 
 from fahex_analysis.cli.report import main as report_main
 from fahex_analysis.ingest.load import load_flightlog
@@ -91,9 +92,11 @@ def test_ingest_with_a_renamed_topic_map(
         )
 
 
-def _direct_position_error(tables: dict[str, pd.DataFrame]) -> tuple[float, float, int]:
-    """e_p = p_ref − p at Vicon samples within [experiment_start, experiment_end], computed
-    directly from the simulator's arrays (no pandas joins, no project code)."""
+def _direct_errors(tables: dict[str, pd.DataFrame]) -> tuple[float, float, int, float, float]:
+    """‖e_p‖ mean, peak, sample count and e_lon mean, peak at Vicon samples within
+    [experiment_start, experiment_end], computed directly from the simulator's arrays with numpy
+    and scipy (no pandas joins, no project code): e_p = p_ref − p, attitude error q_ref ⊗ q⁻¹ as
+    intrinsic ZYX angles, e_lon = √(e_φ² + e_θ²)."""
     ctrl, pose, events = tables["controller"], tables["pose"], tables["events"]
     t0 = float(events.t[events.name == "experiment_start"].iloc[0])
     t1 = float(events.t[events.name == "experiment_end"].iloc[0])
@@ -103,7 +106,18 @@ def _direct_position_error(tables: dict[str, pd.DataFrame]) -> tuple[float, floa
     p_ref = ctrl[["p_ref_x", "p_ref_y", "p_ref_z"]].to_numpy()[idx]
     p = pose[["x", "y", "z"]].to_numpy()[keep]
     norm = np.sqrt(((p_ref - p) ** 2).sum(axis=1))
-    return float(norm.mean()), float(norm.max()), int(keep.sum())
+    q_ref = ctrl[["q_ref_x", "q_ref_y", "q_ref_z", "q_ref_w"]].to_numpy()[idx]  # scalar last
+    q = pose[["qx", "qy", "qz", "qw"]].to_numpy()[keep]
+    err = Rotation.from_quat(q_ref) * Rotation.from_quat(q).inv()
+    yaw_pitch_roll = np.degrees(err.as_euler("ZYX"))
+    e_lon = np.hypot(yaw_pitch_roll[:, 2], yaw_pitch_roll[:, 1])
+    return (
+        float(norm.mean()),
+        float(norm.max()),
+        int(keep.sum()),
+        float(e_lon.mean()),
+        float(e_lon.max()),
+    )
 
 
 def test_pipeline_metrics_equal_a_direct_computation(
@@ -111,14 +125,18 @@ def test_pipeline_metrics_equal_a_direct_computation(
 ) -> None:
     for result, path in flown:
         metrics = run_metrics(load_flightlog(path, cache_dir=tmp_path))
-        mean, peak, n = _direct_position_error(result.tables)
+        mean, peak, n, lon_mean, lon_peak = _direct_errors(result.tables)
         assert metrics.n_samples == n
         assert metrics.e_pos.mean == pytest.approx(mean, rel=1e-12)
         assert metrics.e_pos.peak == pytest.approx(peak, rel=1e-12)
-        # And against the ground truth: Vicon noise is 0.2 mm, so the metric sees the true error.
-        truth = result.tables["sim_state"]
-        assert metrics.e_pos.mean < 0.5
-        assert len(truth) > 0
+        assert metrics.e_lon.mean == pytest.approx(lon_mean, rel=1e-9)
+        assert metrics.e_lon.peak == pytest.approx(lon_peak, rel=1e-9)
+        # And against the ground truth: the same computation on the true pose (/sim/state)
+        # instead of Vicon. Vicon's 0.2 mm noise and 4 ms latency keep the two within a few mm.
+        truth_tables = {**result.tables, "pose": result.tables["sim_state"]}
+        true_mean, _, _, true_lon, _ = _direct_errors(truth_tables)
+        assert abs(metrics.e_pos.mean - true_mean) < 2e-3, result.spec.run.stem
+        assert abs(metrics.e_lon.mean - true_lon) < 0.1, result.spec.run.stem
 
 
 def test_report_cli_writes_the_report_and_checks_it(
