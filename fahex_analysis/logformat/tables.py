@@ -20,6 +20,7 @@ import pandas as pd
 from scipy.spatial.transform import Rotation
 
 from fahex_analysis.flightlog import TABLE_COLUMNS
+from fahex_analysis.ingest.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
 from fahex_analysis.units import rpm_to_rad_s
 
 FieldColumns = Mapping[str, npt.NDArray[np.generic]]
@@ -234,6 +235,79 @@ def wrench_from_wrench_stamped(
     return _frame(t_ns, cols, name)
 
 
+# px4_msgs (PX4's uORB messages bridged to ROS 2): NED world, FRD body, fixed float32 arrays.
+PX4_VELOCITY_BODY_FRD = 3  # VehicleOdometry.VELOCITY_FRAME_BODY_FRD; 1 (NED), 2 (FRD) are world
+
+
+def _px4_vectors(fields: FieldColumns, path: str, n: int) -> npt.NDArray[np.float64]:
+    return np.asarray(fields[path], dtype=np.float64).reshape(n, 3)
+
+
+def imu_from_sensor_combined(
+    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
+) -> pd.DataFrame:
+    """imu table from px4_msgs/SensorCombined; accelerometer and gyro FRD -> FLU."""
+    n = len(t_ns)
+    acc = flu_from_frd(_px4_vectors(fields, "accelerometer_m_s2", n))
+    gyro = flu_from_frd(_px4_vectors(fields, "gyro_rad", n))
+    cols: dict[str, npt.ArrayLike] = {f"a{a}": acc[:, i] for i, a in enumerate(_XYZ)}
+    cols.update({f"g{a}": gyro[:, i] for i, a in enumerate(_XYZ)})
+    return _frame(t_ns, cols, name)
+
+
+def state_from_vehicle_odometry(
+    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
+) -> pd.DataFrame:
+    """state table from px4_msgs/VehicleOdometry: NED/FRD -> ENU/FLU, body velocity -> world.
+
+    ``q`` is (w, x, y, z) FRD body -> NED world; a world FRD pose frame (heading arbitrary) is
+    taken as NED. Velocity in ``velocity_frame`` BODY_FRD is rotated into the world first.
+    """
+    n = len(t_ns)
+    q_ned = np.asarray(fields["q"], dtype=np.float64).reshape(n, 4)
+    v = _px4_vectors(fields, "velocity", n)
+    body = np.asarray(fields["velocity_frame"]).reshape(n) == PX4_VELOCITY_BODY_FRD
+    if body.any():
+        q_cols = {f"q{a}": q_ned[body, i] for i, a in enumerate(_WXYZ)}
+        v[body] = _rotate(q_cols, v[body], inverse=False)
+    p = enu_from_ned(_px4_vectors(fields, "position", n))
+    v_enu = enu_from_ned(v)
+    q = q_enu_flu_from_ned_frd(q_ned).reshape(n, 4)
+    w = flu_from_frd(_px4_vectors(fields, "angular_velocity", n))
+    cols: dict[str, npt.ArrayLike] = {a: p[:, i] for i, a in enumerate(_XYZ)}
+    cols.update({f"v{a}": v_enu[:, i] for i, a in enumerate(_XYZ)})
+    cols.update({f"q{a}": q[:, i] for i, a in enumerate(_WXYZ)})
+    cols.update({f"w{a}": w[:, i] for i, a in enumerate(_XYZ)})
+    return _frame(t_ns, cols, name)
+
+
+def esc_from_esc_status(
+    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
+) -> pd.DataFrame:
+    """Long-form esc table from px4_msgs/EscStatus ``esc[0..5]``; esc_rpm -> rad/s.
+
+    Reports at or beyond ``esc_count`` are not ESCs that answered: their rows are NaN.
+    """
+    n = len(t_ns)
+    rotor_idx = np.arange(N_ROTORS)
+    online = rotor_idx[None, :] < np.asarray(fields["esc_count"], dtype=np.int64).reshape(n, 1)
+
+    def block(field: str) -> npt.NDArray[np.float64]:
+        values = np.column_stack(
+            [np.asarray(fields[f"esc[{i}].{field}"], dtype=np.float64) for i in rotor_idx]
+        ).reshape(n, N_ROTORS)
+        return np.where(online, values, np.nan).ravel()
+
+    cols: dict[str, npt.ArrayLike] = {
+        "rotor": np.tile(np.arange(1, N_ROTORS + 1, dtype=np.int64), n),
+        "speed": rad_s_from_rpm(block("esc_rpm")),
+        "voltage": block("esc_voltage"),
+        "current": block("esc_current"),
+        "temperature": block("esc_temperature"),
+    }
+    return _frame(np.repeat(np.asarray(t_ns, dtype=np.int64), N_ROTORS), cols, name)
+
+
 Converter = Callable[[FieldColumns, npt.NDArray[np.int64], str], pd.DataFrame]
 
 # (table, message type) -> converter: every message type each table accepts from ROS logs.
@@ -242,14 +316,61 @@ CONVERTERS: dict[tuple[str, str], Converter] = {
     ("pose", "geometry_msgs/msg/TransformStamped"): pose_from_transform_stamped,
     ("pose", "nav_msgs/msg/Odometry"): pose_from_odometry,
     ("imu", "sensor_msgs/msg/Imu"): imu_from_imu,
+    ("imu", "px4_msgs/msg/SensorCombined"): imu_from_sensor_combined,
     ("esc", "fahex_msgs/msg/EscTelemetry"): esc_from_esc_telemetry,
+    ("esc", "px4_msgs/msg/EscStatus"): esc_from_esc_status,
     ("state", "nav_msgs/msg/Odometry"): state_from_odometry,
+    ("state", "px4_msgs/msg/VehicleOdometry"): state_from_vehicle_odometry,
     ("setpoint", "geometry_msgs/msg/PoseStamped"): pose_from_pose_stamped,
     ("controller", "fahex_msgs/msg/ControllerState"): controller_from_controller_state,
     ("events", "fahex_msgs/msg/Event"): events_from_event,
     ("sim_state", "nav_msgs/msg/Odometry"): state_from_odometry,
     ("sim_wrench", "geometry_msgs/msg/WrenchStamped"): wrench_from_wrench_stamped,
 }
+
+# Field-path prefixes each converter reads besides the sample time (header stamp, or px4
+# ``timestamp``); a reader may keep only these fields (covariances are most of an Odometry).
+# A converter absent here may read any field.
+_PX4_ESC = tuple(
+    f"esc[{i}].{f}"
+    for i in range(N_ROTORS)
+    for f in ("esc_rpm", "esc_voltage", "esc_current", "esc_temperature")
+)
+FIELDS_USED: dict[tuple[str, str], tuple[str, ...]] = {
+    ("pose", "geometry_msgs/msg/PoseStamped"): ("pose",),
+    ("pose", "geometry_msgs/msg/TransformStamped"): ("transform",),
+    ("pose", "nav_msgs/msg/Odometry"): ("pose.pose",),
+    ("imu", "sensor_msgs/msg/Imu"): ("linear_acceleration", "angular_velocity"),
+    ("imu", "px4_msgs/msg/SensorCombined"): ("accelerometer_m_s2", "gyro_rad"),
+    ("esc", "fahex_msgs/msg/EscTelemetry"): ("rpm", "voltage", "current", "temperature"),
+    ("esc", "px4_msgs/msg/EscStatus"): ("esc_count", *_PX4_ESC),
+    ("state", "nav_msgs/msg/Odometry"): ("pose.pose", "twist.twist"),
+    ("state", "px4_msgs/msg/VehicleOdometry"): (
+        "position",
+        "q",
+        "velocity_frame",
+        "velocity",
+        "angular_velocity",
+    ),
+    ("setpoint", "geometry_msgs/msg/PoseStamped"): ("pose",),
+    ("sim_state", "nav_msgs/msg/Odometry"): ("pose.pose", "twist.twist"),
+    ("sim_wrench", "geometry_msgs/msg/WrenchStamped"): ("wrench",),
+}
+TIME_FIELDS: tuple[str, ...] = ("header.stamp", "timestamp")
+
+
+def uses_field(prefixes: tuple[str, ...], path: str) -> bool:
+    """Whether field ``path`` is one of ``prefixes`` or lies below one (``pose`` ⊃ ``pose.x``)."""
+    return any(path == p or path.startswith((f"{p}.", f"{p}[")) for p in prefixes)
+
+
+def sample_times_ns(fields: FieldColumns) -> npt.NDArray[np.int64] | None:
+    """Sample times (int64 ns) from the header stamp or the px4 ``timestamp`` (µs); None: none."""
+    if "header.stamp.sec" in fields:
+        return stamps_ns(fields)
+    if "timestamp" in fields:
+        return np.asarray(fields["timestamp"], dtype=np.int64) * 1000
+    return None
 
 
 # --------------------------------------------------------------------------------------------

@@ -29,6 +29,9 @@ class SimParams:
     imu_gyro_bias_walk: float = 2e-5  # rad/s per √s
     vibration_accel: float = 0.8  # m/s² per rotor at hover speed (∝ speed²), rotor frequency
     vibration_gyro: float = 0.02  # rad/s per rotor at hover speed
+    # Experiment 5's σ²: "hover" = the IMU's error variance in nominal hover (white noise +
+    # vibration, what a lab measures from its logs), "datasheet" = white noise only.
+    injected_noise_basis: str = "hover"
     # ESC telemetry
     esc_delay_ms: int = 2
     esc_rpm_quantum: float = 10.0  # RPM resolution

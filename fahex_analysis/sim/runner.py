@@ -92,6 +92,35 @@ def _rotor_plane_basis(config: VehicleConfig) -> tuple[Array, Array]:
     return e1, e2
 
 
+# Spread of the per-rotor vibration amplitude scale U(0.7, 1.3): E[s²] = 1 + 0.6² / 12.
+_VIB_AMP_MEAN_SQUARE = 1.0 + 0.6**2 / 12.0
+
+
+def imu_noise_sigma(config: VehicleConfig, sim: SimParams) -> Array:
+    """σ per axis of the IMU's error [accel xyz m/s², gyro xyz rad/s]; (6,): experiment 5's unit.
+
+    ``sim.injected_noise_basis`` says what "the IMU's nominal noise variance" is:
+    ``"hover"`` (default): the variance of the IMU's error in nominal hover, white noise plus
+    rotor vibration — what a lab estimates from its own hover logs; ``"datasheet"``: the white
+    noise of the data-sheet densities only (then vibration dwarfs even 31 σ²).
+    """
+    white_a = sim.imu_accel_noise_density * math.sqrt(sim.imu_rate_hz / 2)
+    white_g = sim.imu_gyro_noise_density * math.sqrt(sim.imu_rate_hz / 2)
+    white = np.array([white_a] * 3 + [white_g] * 3)
+    if sim.injected_noise_basis == "datasheet":
+        return white
+    if sim.injected_noise_basis != "hover":
+        raise ConfigError(
+            f"injected_noise_basis must be 'hover' or 'datasheet', got {sim.injected_noise_basis!r}"
+        )
+    # Each rotor adds A s (cos φ e1 + sin φ e2) with a uniform phase: per-axis variance
+    # A² E[s²] (e1² + e2²) / 2, summed over the rotors (independent phases).
+    e1, e2 = _rotor_plane_basis(config)
+    per_axis = 0.5 * _VIB_AMP_MEAN_SQUARE * (e1**2 + e2**2).sum(axis=0)
+    vib = np.concatenate((sim.vibration_accel**2 * per_axis, sim.vibration_gyro**2 * per_axis))
+    return np.sqrt(white**2 + vib)
+
+
 @dataclass
 class _Streams:
     """Random streams of one batch, drawn per run: arrays (n, B, k)."""
@@ -127,7 +156,7 @@ def _draw_streams(
         d["gyro_bias"] = rng.normal(0.0, sim.imu_gyro_bias_sigma, 3) + np.cumsum(walk_g, 0)
         d["vicon_noise"] = rng.standard_normal((n_vic, 6))
         d["injected"] = rng.standard_normal((n_ctrl, 6))
-        d["vib_amp"] = rng.uniform(0.7, 1.3, N_ROTORS)
+        d["vib_amp"] = rng.uniform(0.7, 1.3, N_ROTORS)  # see _VIB_AMP_MEAN_SQUARE
         d["vib_phase"] = rng.uniform(0.0, 2 * math.pi, N_ROTORS)
         d["turbulence"] = turbulence(rng, n_turb, 1.0 / TURBULENCE_RATE_HZ, sim)
         per_run.append(d)
@@ -206,7 +235,7 @@ def simulate_batch(
     noise_std = np.array([math.sqrt(s.noise_level) for s in specs])[:, None]
     accel_sigma = sim.imu_accel_noise_density * math.sqrt(sim.imu_rate_hz / 2)
     gyro_sigma = sim.imu_gyro_noise_density * math.sqrt(sim.imu_rate_hz / 2)
-    inj_scale = noise_std * np.array([accel_sigma] * 3 + [gyro_sigma] * 3)
+    inj_scale = noise_std * imu_noise_sigma(config, sim)
     gust = np.array([s.gust for s in specs])[:, None]
     drag = np.tile(plant.drag_coefficient, (batch, 1))
     plate = np.where(gust, np.asarray(sim.plate_drag), 0.0)
