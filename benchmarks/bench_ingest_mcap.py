@@ -2,7 +2,10 @@
 
 Writes a 60 s log at the spec rates (250 Hz pose, 500 Hz imu/esc/odometry/controller, plus
 simulator ground truth) with ``write_run_mcap``, then measures messages per second of each way
-of reading it, in one process, and peak memory (tracemalloc) of ``read_ros_log``.
+of reading it, in one process, and peak memory (tracemalloc) of ``read_ros_log``. Rows compare
+like with like: "file -> arrays" starts from the file (ours reads every topic into tables, the
+rosbags row only the fixed-layout topics), "decode only" starts from the fixed-layout topics'
+payloads already in memory as bytes.
 Run: ``python benchmarks/bench_ingest_mcap.py [--seconds 60]``.
 """
 
@@ -22,6 +25,7 @@ from mcap_ros2.decoder import DecoderFactory
 from fahex_analysis.flightlog import Provenance, RunId
 from fahex_analysis.ingest.ros_reader import read_ros_log
 from fahex_analysis.ingest.topics import TopicMap
+from fahex_analysis.logformat.cdr import FixedLayout, layout_from_payload
 from fahex_analysis.logformat.mcap_writer import write_run_mcap
 from fahex_analysis.logformat.messages import parse_schema
 from fahex_analysis.logformat.samples import random_run_tables
@@ -118,15 +122,51 @@ def main(argv: list[str] | None = None) -> int:
                 decoders[name] = decoder
             return decoders[name](data)
 
-        results = [
-            ("read_ros_log (all topics -> tables)", *_best(ours, args.repeat)),
-            ("raw record iteration (mcap reader)", *_best(raw, args.repeat)),
+        layouts: dict[str, FixedLayout] = {}
+
+        def ours_decode_only() -> int:
+            # The same input as the per-message decoders: the payloads as bytes, per topic.
+            by_type: dict[str, list[bytes]] = {}
+            for name, _text, data in preloaded:
+                by_type.setdefault(name, []).append(data)
+            for name, payloads in by_type.items():
+                if name not in layouts:
+                    text = next(t for n, t, _ in preloaded if n == name)
+                    layouts[name] = layout_from_payload(parse_schema(name, text), name, payloads[0])
+                layouts[name].decode(payloads)
+            return len(preloaded)
+
+        def rosbags_file_to_messages() -> int:
+            n = 0
+            with open(path, "rb") as fh:
+                for schema, _channel, message in make_reader(fh).iter_messages(
+                    topics=list(FIXED), log_time_order=False
+                ):
+                    rosbags_decode(schema.name, schema.data.decode(), message.data)
+                    n += 1
+            return n
+
+        rows = [
+            ("file -> arrays", "read_ros_log (all topics -> tables)", *_best(ours, args.repeat)),
             (
-                "rosbags deserialize_cdr (fixed, decode only)",
+                "file -> arrays",
+                "mcap reader + rosbags (fixed topics)",
+                *_best(rosbags_file_to_messages, 1),
+            ),
+            ("file -> arrays", "raw record iteration (mcap reader)", *_best(raw, args.repeat)),
+            (
+                "decode only",
+                "FixedLayout.decode (fixed topics)",
+                *_best(ours_decode_only, args.repeat),
+            ),
+            (
+                "decode only",
+                "rosbags deserialize_cdr (fixed topics)",
                 *_best(lambda: fixed_only_iter(rosbags_decode), 1),
             ),
             (
-                "mcap_ros2 decoder (fixed, decode only)",
+                "decode only",
+                "mcap_ros2 decoder (fixed topics)",
                 *_best(lambda: fixed_only_iter(mcap_ros2_decode), 1),
             ),
         ]
@@ -135,15 +175,22 @@ def main(argv: list[str] | None = None) -> int:
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
 
-    rosbags_rate = results[2][2] / results[2][1]
+    rosbags_rate = {
+        "file -> arrays": rows[1][3] / rows[1][2],
+        "decode only": rows[4][3] / rows[4][2],
+    }
     print(
-        f"log: {args.seconds:.0f} s, {results[0][2]} messages, file {size / 1e6:.1f} MB, "
-        f"written in {t_write:.3f} s ({results[0][2] / t_write / 1e3:.0f} k msg/s)"
+        f"log: {args.seconds:.0f} s, {rows[0][3]} messages, file {size / 1e6:.1f} MB, "
+        f"written in {t_write:.3f} s ({rows[0][3] / t_write / 1e3:.0f} k msg/s)"
     )
-    print(f"{'method':<46} {'messages':>9} {'time s':>8} {'k msg/s':>9} {'x rosbags':>10}")
-    for name, seconds, n in results:
+    print(f"{'method':<54} {'messages':>9} {'time s':>8} {'k msg/s':>9} {'x rosbags':>10}")
+    for kind, name, seconds, n in rows:
         rate = n / seconds
-        print(f"{name:<46} {n:>9} {seconds:>8.3f} {rate / 1e3:>9.0f} {rate / rosbags_rate:>10.1f}")
+        label = f"[{kind}] {name}"
+        print(
+            f"{label:<54} {n:>9} {seconds:>8.3f} {rate / 1e3:>9.0f} "
+            f"{rate / rosbags_rate[kind]:>10.1f}"
+        )
     print(f"read_ros_log peak traced memory: {peak / 1e6:.1f} MB ({peak / size:.1f} x file size)")
     return 0
 

@@ -1,16 +1,21 @@
 """Read ROS logs (MCAP with embedded ros2msg schemas, ROS 1 bags, ROS 2 bag folders) into tables.
 
 Tables come back with the columns of ``TABLE_COLUMNS`` except time, which is ``t_ns`` (int64 ns,
-header stamp; a zero stamp falls back to log time); the front-end picks the clock origin.
+header stamp or px4 ``timestamp``; a zero stamp falls back to log time); the front-end picks the
+clock origin.
 
 MCAP is read by this module's own record walker: it needs the raw payloads in bulk, not one
-Python object per message. Through the summary's chunk indexes and each chunk's message indexes it
-locates every message record with numpy, gathers each topic's payloads into an (n, size) byte
-matrix and decodes it with one structured dtype built from the *embedded* schema
-(``logformat.cdr``). Topics whose payloads do not share one layout go through rosbags, one
-message at a time, with types registered from the same embedded schema. Without a valid summary
-(recorder died, file cut) the walker scans records sequentially and recovers every complete
-message, including those at the start of a cut chunk. Chunks failing their CRC are skipped.
+Python object per message. With a valid summary it reads the footer, the summary and every
+chunk's message indexes first (a few bytes per message), which give the channels, their types
+and exact message counts; the topics feeding tables are then chosen, and the chunks are streamed
+one at a time (seek, inflate, gather, free). Messages of a fixed-layout topic are located with
+numpy, decoded with one structured dtype built from the *embedded* schema (``logformat.cdr``)
+and copied into a per-topic array preallocated from the counts, keeping only the fields the
+table's converter reads; other topics keep their payloads for rosbags, one message at a time,
+with types registered from the same embedded schema. Without a valid summary (recorder died,
+file cut) the walker scans records sequentially and recovers every complete message, including
+those at the start of a cut chunk. Chunks failing their CRC are skipped; the message index
+records after them say how many messages were lost.
 """
 
 from __future__ import annotations
@@ -18,11 +23,11 @@ from __future__ import annotations
 import contextlib
 import struct
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import lz4.frame
 import numpy as np
@@ -39,14 +44,22 @@ from rosbags.typesys import Stores, get_typestore
 from fahex_analysis.errors import FahexError, LogFormatError, MissingSignalError
 from fahex_analysis.flightlog import REQUIRED_TABLES, TABLE_COLUMNS, Provenance
 from fahex_analysis.ingest.topics import ACCEPTED_TYPES, NOT_BY_TYPE, TopicMap
-from fahex_analysis.logformat.cdr import NotFixedLayout, layout_from_payload
+from fahex_analysis.logformat.cdr import FixedLayout, NotFixedLayout, layout_from_payload
 from fahex_analysis.logformat.messages import MSG_DEFINITIONS, parse_schema
-from fahex_analysis.logformat.tables import CONVERTERS, empty_table_ns, stamps_ns
+from fahex_analysis.logformat.tables import (
+    CONVERTERS,
+    FIELDS_USED,
+    TIME_FIELDS,
+    empty_table_ns,
+    sample_times_ns,
+    uses_field,
+)
 
 MAGIC = b"\x89MCAP0\r\n"
 ROSBAG1_MAGIC = b"#ROSBAG V2.0"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
-_OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END, _OP_MAX = 7, 0x0C, 0x0F, 0x0F
+_OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_METADATA, _OP_METADATA_INDEX = 7, 8, 0x0C, 0x0D
+_OP_DATA_END, _OP_MAX = 0x0F, 0x0F
 _FOOTER_SIZE = 1 + 8 + 20
 _MESSAGE_HEAD = 31  # opcode, length, channel, sequence, log time, publish time
 # Errors that corrupt bytes can provoke inside parsers and decoders; turned into warnings or
@@ -70,6 +83,66 @@ _PARTIAL_ERRORS: tuple[type[BaseException], ...] = (*_DATA_ERRORS, EOFError)
 _MOCAP_HINTS = ("vrpn", "mocap", "vicon", "optitrack", "vision", "qualisys")
 _MAX_CHUNK = 1 << 31  # refuse to inflate a chunk that claims more than 2 GiB (corrupt header)
 
+# What a channel's messages are gathered for: "raw" keeps payloads (bags, scans, per-message
+# decoding), "bulk" fills a _Bulk, "count" only counts them (topics feeding no table), "skip"
+# ignores them (a second pass for other channels), "failed" waits for that second pass.
+_RAW, _BULK, _COUNT, _SKIP, _FAILED = "raw", "bulk", "count", "skip", "failed"
+
+
+@dataclass
+class _Bulk:
+    """One fixed-layout channel's decoded records, preallocated and filled chunk by chunk.
+
+    ``prefixes`` names the fields kept (None: all); ``capacity`` is the expected message count
+    (exact from the message indexes; the arrays grow if more arrive).
+    """
+
+    prefixes: tuple[str, ...] | None
+    capacity: int
+    layout: FixedLayout | None = None
+    records: npt.NDArray[np.void] = field(default_factory=lambda: np.zeros(0, np.void))
+    log_ns: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    n: int = 0
+
+    def add(self, ch: _Channel, rows: npt.NDArray[np.uint8], log_ns: npt.NDArray[np.int64]) -> None:
+        """Decode a (k, size) payload matrix into the next k records; NotFixedLayout: differs."""
+        if self.layout is None:
+            assert ch.fielddefs is not None
+            self.layout = layout_from_payload(ch.fielddefs, ch.typename, rows[0].tobytes())
+            fields: dict[str, Any] = dict(self.layout.dtype.fields or {})
+            keep = [
+                (name, fields[name][0])
+                for name in fields
+                if self.prefixes is None or uses_field((*self.prefixes, *TIME_FIELDS), name)
+            ]
+            if not keep:
+                keep = [(name, fields[name][0]) for name in fields]
+            capacity = max(self.capacity, len(rows))
+            self.records = np.empty(capacity, dtype=np.dtype(keep))
+            self.log_ns = np.empty(capacity, dtype=np.int64)
+        decoded = self.layout.decode_matrix(rows)
+        k, n = len(decoded), self.n
+        if n + k > len(self.records):
+            size = max(n + k, 2 * len(self.records))
+            grown = np.empty(size, dtype=self.records.dtype)
+            grown[:n] = self.records[:n]
+            self.records = grown
+            self.log_ns = np.concatenate([self.log_ns[:n], np.empty(size - n, np.int64)])
+        for name in self.records.dtype.names or ():
+            self.records[name][n : n + k] = decoded[name]
+        self.log_ns[n : n + k] = log_ns
+        self.n = n + k
+
+    def columns(self) -> dict[str, npt.NDArray[Any]]:
+        """Field columns of the records gathered so far (views), constant strings included."""
+        assert self.layout is not None
+        out: dict[str, npt.NDArray[Any]] = {
+            name: self.records[name][: self.n] for name in self.records.dtype.names or ()
+        }
+        for path, value in self.layout.strings:
+            out[path] = np.full(self.n, value, dtype=object)
+        return out
+
 
 @dataclass
 class _Channel:
@@ -80,12 +153,11 @@ class _Channel:
     fielddefs: dict[str, Any] | None  # None: schema missing or unparseable
     encoding: str  # "cdr" or "ros1"
     schema_error: str = ""
+    count: int = 0  # messages read (before an indexed MCAP is streamed: messages indexed)
+    mode: str = _RAW
+    bulk: _Bulk | None = None
     log_parts: list[npt.NDArray[np.int64]] = field(default_factory=list)
     payload_parts: list[npt.NDArray[np.uint8] | list[bytes]] = field(default_factory=list)
-
-    @property
-    def count(self) -> int:
-        return int(sum(len(p) for p in self.log_parts))
 
 
 def read_ros_log(
@@ -106,8 +178,14 @@ def read_ros_log(
     """
     path = Path(path)
     try:
+        if _is_mcap(path):
+            with open(path, "rb") as fh:
+                walker = _McapWalker(path, fh, provenance)
+                channels = walker.open()
+                collect = walker.collect if walker.indexed else None
+                return _tables(path, channels, collect, topic_map, provenance, required, bulk)
         channels = _read_channels(path, provenance)
-        return _tables(path, channels, topic_map, provenance, required, bulk)
+        return _tables(path, channels, None, topic_map, provenance, required, bulk)
     except FahexError:
         raise
     except OSError as exc:
@@ -116,15 +194,21 @@ def read_ros_log(
         raise LogFormatError(path, f"unreadable ROS log ({type(exc).__name__}: {exc})") from exc
 
 
+def _is_mcap(path: Path) -> bool:
+    if path.is_dir():
+        return False
+    with open(path, "rb") as fh:
+        head = fh.read(16)
+    if not head:
+        raise LogFormatError(path, "empty file")
+    return head.startswith(MAGIC)
+
+
 def _read_channels(path: Path, provenance: Provenance) -> list[_Channel]:
     if path.is_dir():
         return _read_bag(path, provenance)
     with open(path, "rb") as fh:
         head = fh.read(16)
-    if not head:
-        raise LogFormatError(path, "empty file")
-    if head.startswith(MAGIC):
-        return _McapWalker(path, path.read_bytes(), provenance).read()
     if head.startswith(ROSBAG1_MAGIC):
         return _read_bag(path, provenance)
     if path.suffix in (".db3", ".mcap", ".yaml") and (path.parent / "metadata.yaml").exists():
@@ -136,64 +220,113 @@ def _read_channels(path: Path, provenance: Provenance) -> list[_Channel]:
 # MCAP
 
 
-class _McapWalker:
-    """Reads every message record of an MCAP file into per-channel payload batches."""
+def _record(data: bytes, pos: int, end: int) -> tuple[int, int, int]:
+    """(opcode, body start, body end) of the record at ``pos``; ValueError if it overruns."""
+    if pos + 9 > end:
+        raise ValueError(f"record header at byte {pos} overruns the section")
+    op = data[pos]
+    (length,) = struct.unpack_from("<Q", data, pos + 1)
+    if pos + 9 + length > end:
+        raise ValueError(f"record at byte {pos} (opcode {op:#x}) overruns the section")
+    return op, pos + 9, pos + 9 + length
 
-    def __init__(self, path: Path, data: bytes, provenance: Provenance) -> None:
+
+def _stream(data: bytes, start: int, stop: int) -> ReadDataStream:
+    return ReadDataStream(BytesIO(data[start:stop]))
+
+
+@dataclass
+class _ChunkPlan:
+    """A chunk to stream: its index, and message record offsets by channel (None: walk it)."""
+
+    index: ChunkIndex
+    offsets: dict[int, npt.NDArray[np.int64]] | None
+
+
+class _McapWalker:
+    """Reads the message records of an MCAP file into per-channel batches.
+
+    ``open`` reads what describes the file; with a usable summary (``indexed``) the messages are
+    read afterwards by ``collect``, for the modes set on the channels; otherwise ``open`` has
+    already scanned the whole file.
+    """
+
+    def __init__(self, path: Path, fh: BinaryIO, provenance: Provenance) -> None:
         self.path = path
-        self.data = data
-        self.buf = np.frombuffer(data, dtype=np.uint8)
+        self.fh = fh
+        self.size = fh.seek(0, 2)
         self.provenance = provenance
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.out: dict[int, _Channel] = {}
         self.metadata: dict[str, str] = {}
         self.orphans = 0  # messages on channels never declared
+        self.indexed = False
+        self.plan: list[_ChunkPlan] = []
+        self.quiet = False  # a second pass over chunks already reported on
 
-    def read(self) -> list[_Channel]:
+    def read_at(self, offset: int, length: int) -> bytes:
+        """``length`` bytes at ``offset`` (fewer at the end of the file)."""
+        self.fh.seek(offset)
+        return self.fh.read(max(0, length))
+
+    def open(self) -> list[_Channel]:
+        """Every declared channel; message counts from the indexes, or messages already read."""
         summary = self._summary()
-        if summary is None:
-            self._scan()
-        else:
-            self._indexed(summary)
+        if summary is not None:
+            self.indexed = self._index(*summary)
+        if not self.indexed:
+            self.schemas.clear()
+            self.channels.clear()
+            self.metadata.clear()
+            self._scan(self.read_at(0, self.size))
         if not self.schemas and not self.channels:
             raise LogFormatError(self.path, "MCAP file holds no schemas or channels")
         self.provenance.metadata.update(self.metadata)
-        if self.orphans:
-            self.provenance.warn(f"{self.orphans} messages on undeclared channels ignored")
+        if not self.indexed:
+            self._report_orphans()
         result: list[_Channel] = []
         for cid in sorted(self.channels):
-            ch = self._channel(cid)
+            ch = self._out(cid)
             if ch is not None:
                 result.append(ch)
         return result
 
-    # -- records ---------------------------------------------------------------------------
+    def collect(self) -> None:
+        """Stream the chunks, gathering each channel's messages as its ``mode`` says."""
+        for ch in self.out.values():
+            ch.count = 0
+        self._pass()
+        self._report_orphans()
+        failed = [ch for ch in self.out.values() if ch.mode == _FAILED]
+        if failed:
+            # A layout that changed mid-log: read those channels again, payload by payload.
+            others = {id(ch): ch.mode for ch in self.out.values()}
+            for ch in self.out.values():
+                ch.mode = _SKIP
+            for ch in failed:
+                ch.mode, ch.bulk, ch.count = _RAW, None, 0
+            self.quiet = True
+            self._pass()
+            for ch in self.out.values():
+                if ch.mode == _SKIP:
+                    ch.mode = others[id(ch)]
 
-    def _record(self, pos: int, end: int) -> tuple[int, int, int]:
-        """(opcode, body start, body end) of the record at ``pos``; ValueError if it overruns."""
-        if pos + 9 > end:
-            raise ValueError(f"record header at byte {pos} overruns the section")
-        op = self.data[pos]
-        (length,) = struct.unpack_from("<Q", self.data, pos + 1)
-        if pos + 9 + length > end:
-            raise ValueError(f"record at byte {pos} (opcode {op:#x}) overruns the section")
-        return op, pos + 9, pos + 9 + length
+    def _report_orphans(self) -> None:
+        if self.orphans:
+            self.provenance.warn(f"{self.orphans} messages on undeclared channels ignored")
+            self.orphans = 0
 
-    def _stream(self, start: int, stop: int, data: bytes | None = None) -> ReadDataStream:
-        source = self.data if data is None else data
-        return ReadDataStream(BytesIO(source[start:stop]))
-
-    def _take(self, op: int, start: int, stop: int, data: bytes | None = None) -> None:
+    def _take(self, op: int, data: bytes, start: int, stop: int) -> None:
         """Register schema/channel/metadata records (others are ignored here)."""
         if op == _OP_SCHEMA:
-            schema = Schema.read(self._stream(start, stop, data))
+            schema = Schema.read(_stream(data, start, stop))
             self.schemas.setdefault(schema.id, schema)
         elif op == _OP_CHANNEL:
-            channel = Channel.read(self._stream(start, stop, data))
+            channel = Channel.read(_stream(data, start, stop))
             self.channels.setdefault(channel.id, channel)
         elif op == _OP_METADATA:
-            meta = Metadata.read(self._stream(start, stop, data))
+            meta = Metadata.read(_stream(data, start, stop))
             if meta.name == "fahex_run":
                 self.metadata.update(meta.metadata)
 
@@ -201,112 +334,145 @@ class _McapWalker:
 
     def _summary(self) -> tuple[list[ChunkIndex], list[MetadataIndex]] | None:
         """Chunk and metadata indexes from a valid footer + summary, or None (then scan)."""
-        data = self.data
-        n = len(data)
-        footer = n - len(MAGIC) - _FOOTER_SIZE
-        if footer < len(MAGIC) or data[-len(MAGIC) :] != MAGIC or data[footer] != _OP_FOOTER:
+        footer = self.size - len(MAGIC) - _FOOTER_SIZE
+        tail = self.read_at(footer, _FOOTER_SIZE + len(MAGIC)) if footer >= len(MAGIC) else b""
+        if len(tail) < _FOOTER_SIZE + len(MAGIC) or tail[-8:] != MAGIC or tail[0] != _OP_FOOTER:
             self.provenance.warn(
                 f"{self.path.name}: no MCAP footer (recording did not end cleanly); "
                 "recovering messages by sequential scan"
             )
             return None
-        summary_start, _summary_offsets, crc = struct.unpack_from("<QQI", data, footer + 9)
+        summary_start, _summary_offsets, crc = struct.unpack_from("<QQI", tail, 9)
         if summary_start == 0:
             return None  # valid file without summary: a scan reads it all
         if not len(MAGIC) <= summary_start <= footer:
             self.provenance.warn(f"{self.path.name}: footer points outside the file; scanning")
             return None
-        if crc and zlib.crc32(data[summary_start : footer + 9 + 16]) != crc:
+        blob = self.read_at(summary_start, footer + 9 + 16 - summary_start)
+        if crc and zlib.crc32(blob) != crc:
             self.provenance.warn(f"{self.path.name}: summary CRC mismatch; scanning instead")
             return None
         chunks: list[ChunkIndex] = []
         metas: list[MetadataIndex] = []
-        pos = summary_start
+        pos, end = 0, footer - summary_start
         try:
-            while pos < footer:
-                op, start, stop = self._record(pos, footer)
-                if op == 0x08:
-                    chunks.append(ChunkIndex.read(self._stream(start, stop)))
-                elif op == 0x0D:
-                    metas.append(MetadataIndex.read(self._stream(start, stop)))
+            while pos < end:
+                op, start, stop = _record(blob, pos, end)
+                if op == _OP_CHUNK_INDEX:
+                    chunks.append(ChunkIndex.read(_stream(blob, start, stop)))
+                elif op == _OP_METADATA_INDEX:
+                    metas.append(MetadataIndex.read(_stream(blob, start, stop)))
                 else:
-                    self._take(op, start, stop)
+                    self._take(op, blob, start, stop)
                 pos = stop
         except _DATA_ERRORS as exc:
             self.provenance.warn(f"{self.path.name}: unreadable summary ({exc}); scanning")
-            self.schemas.clear()
-            self.channels.clear()
             return None
         if not chunks:
             return None
         return chunks, metas
 
-    def _indexed(self, summary: tuple[list[ChunkIndex], list[MetadataIndex]]) -> None:
-        chunks, metas = summary
+    def _index(self, chunks: list[ChunkIndex], metas: list[MetadataIndex]) -> bool:
+        """Metadata, channels and per-chunk message offsets; False: scan the file instead."""
         for meta in metas:
             try:
-                op, start, stop = self._record(meta.offset, len(self.data))
+                data = self.read_at(meta.offset, meta.length)
+                op, start, stop = _record(data, 0, len(data))
                 if op == _OP_METADATA:
-                    self._take(op, start, stop)
+                    self._take(op, data, start, stop)
             except _DATA_ERRORS as exc:
                 self.provenance.warn(f"{self.path.name}: unreadable metadata record ({exc})")
         if not self.channels or not self.schemas:
             # Summary without repeated schemas/channels: they are in the data section.
-            self._scan(top_level_only=True)
-        for index in chunks:
-            lost = self._index_count(index)
-            try:
-                op, start, stop = self._record(index.chunk_start_offset, len(self.data))
-                if op != _OP_CHUNK:
-                    raise ValueError(f"no chunk at byte {index.chunk_start_offset}")
-                inner = self._inflate(start, stop)
-            except _DATA_ERRORS as exc:
-                self._lost_chunk(index.chunk_start_offset, exc, lost)
-                continue
-            offsets = self._indexed_offsets(index, len(inner))
-            self._gather_chunk(inner, offsets, index.chunk_start_offset)
+            self._scan_top_level()
+        if not self.channels:
+            return False  # declared only inside chunks: a full scan finds them
+        counts: dict[int, int] = {}
+        for index in sorted(chunks, key=lambda c: c.chunk_start_offset):
+            offsets = self._message_offsets(index)
+            self.plan.append(_ChunkPlan(index, offsets))
+            for cid, o in (offsets or {}).items():
+                counts[cid] = counts.get(cid, 0) + len(o)
+        for cid in self.channels:
+            ch = self._out(cid)
+            if ch is not None:
+                ch.count = counts.get(cid, 0)
+        return True
 
-    def _index_count(self, index: ChunkIndex) -> int | None:
-        total = 0
-        for offset in index.message_index_offsets.values():
-            if offset + 15 > len(self.data) or self.data[offset] != _OP_MESSAGE_INDEX:
-                return None
-            (records_len,) = struct.unpack_from("<I", self.data, offset + 11)
-            total += records_len // 16
-        return total
+    def _scan_top_level(self) -> None:
+        """Schema, channel and metadata records outside chunks, skipping over everything else."""
+        pos = len(MAGIC)
+        while pos + 9 <= self.size:
+            head = self.read_at(pos, 9)
+            op = head[0]
+            (length,) = struct.unpack_from("<Q", head, 1)
+            if op == 0 or op > _OP_MAX or op in (_OP_FOOTER, _OP_DATA_END):
+                return
+            if op in (_OP_SCHEMA, _OP_CHANNEL, _OP_METADATA):
+                body = self.read_at(pos + 9, length)
+                with contextlib.suppress(*_DATA_ERRORS):
+                    self._take(op, body, 0, len(body))
+            pos += 9 + length
 
-    def _indexed_offsets(self, index: ChunkIndex, size: int) -> npt.NDArray[np.int64] | None:
-        """Message record offsets inside the chunk from its message indexes (None: scan)."""
-        parts: list[npt.NDArray[np.int64]] = []
+    def _message_offsets(self, index: ChunkIndex) -> dict[int, npt.NDArray[np.int64]] | None:
+        """Message record offsets inside the chunk by channel, from its message indexes."""
         if not index.message_index_offsets:
             return None
-        for offset in index.message_index_offsets.values():
+        base = index.chunk_start_offset + index.chunk_length
+        region = self.read_at(base, index.message_index_length)
+        out: dict[int, npt.NDArray[np.int64]] = {}
+        for cid, offset in index.message_index_offsets.items():
+            pos = offset - base
+            if pos < 0:
+                return None
             try:
-                op, start, stop = self._record(offset, len(self.data))
+                op, start, stop = _record(region, pos, len(region))
             except ValueError:
                 return None
             if op != _OP_MESSAGE_INDEX or stop - start < 6:
                 return None
-            (records_len,) = struct.unpack_from("<I", self.data, start + 2)
+            (records_len,) = struct.unpack_from("<I", region, start + 2)
             if start + 6 + records_len > stop or records_len % 16:
                 return None
-            entries = np.frombuffer(
-                self.data, dtype="<u8", count=records_len // 8, offset=start + 6
-            )
-            parts.append(entries[1::2].astype(np.int64))
-        offsets = np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
-        if len(offsets) and (offsets.max() + _MESSAGE_HEAD > size):
-            return None
-        return offsets
+            entries = np.frombuffer(region, dtype="<u8", count=records_len // 8, offset=start + 6)
+            out[int(cid)] = entries[1::2].astype(np.int64)
+        return out
+
+    def _pass(self) -> None:
+        """Stream every chunk of the plan once, gathering its messages."""
+        for plan in self.plan:
+            index = plan.index
+            pos = index.chunk_start_offset
+            channels = plan.offsets.keys() if plan.offsets is not None else self.out.keys()
+            if all(self.out[c].mode == _SKIP for c in channels if c in self.out):
+                continue
+            lost = sum(len(o) for o in plan.offsets.values()) if plan.offsets else None
+            try:
+                data = self.read_at(pos, index.chunk_length)
+                op, start, stop = _record(data, 0, len(data))
+                if op != _OP_CHUNK:
+                    raise ValueError(f"no chunk at byte {pos}")
+                inner = self._inflate(data, start, stop)
+            except _DATA_ERRORS as exc:
+                if not self.quiet:
+                    self._lost_chunk(pos, exc, lost)
+                continue
+            del data
+            offsets = None
+            if plan.offsets is not None and plan.offsets:
+                offsets = np.unique(np.concatenate(list(plan.offsets.values())))
+                if offsets.max() + _MESSAGE_HEAD > len(inner):
+                    offsets = None
+            self._gather_chunk(inner, offsets, pos)
 
     # -- sequential scan -----------------------------------------------------------------------
 
-    def _scan(self, top_level_only: bool = False) -> None:
+    def _scan(self, data: bytes) -> None:
         """Walk records from the start; recover what is complete; stop at the first damage."""
-        data = self.data
         n = len(data)
         pos = len(MAGIC)
-        lost_pending: list[int] = []  # message counts of skipped chunks, from their indexes
+        lost: tuple[int, BaseException] | None = None  # a skipped chunk awaiting its indexes
+        lost_count: int | None = None
         loose: list[int] = []  # message records outside chunks
         while pos < n:
             if pos + 9 > n:
@@ -322,44 +488,53 @@ class _McapWalker:
                 break
             start, stop = pos + 9, pos + 9 + length
             if stop > n:
-                if op == _OP_CHUNK and not top_level_only:
-                    self._partial_chunk(start, n, pos)
+                if op == _OP_CHUNK:
+                    self._partial_chunk(data, start, n, pos)
                 else:
                     self.provenance.warn(
                         f"{self.path.name}: file cut inside a record (opcode {op:#x}) at byte {pos}"
                     )
                 break
+            if op == _OP_MESSAGE_INDEX and lost is not None:
+                # The skipped chunk's message indexes follow it: they count what it held.
+                count = _index_record_count(data, start, stop)
+                lost_count = None if count is None or lost_count is None else lost_count + count
+                pos = stop
+                continue
+            if lost is not None:
+                self._lost_chunk(lost[0], lost[1], lost_count or None)
+                lost = None
             if op in (_OP_FOOTER, _OP_DATA_END):
                 break
             try:
-                if op == _OP_CHUNK and not top_level_only:
+                if op == _OP_CHUNK:
                     try:
-                        inner = self._inflate(start, stop)
+                        inner = self._inflate(data, start, stop)
                     except _DATA_ERRORS as exc:
-                        lost_pending.append(pos)
-                        self._lost_chunk(pos, exc, None)
+                        lost, lost_count = (pos, exc), 0
                     else:
                         self._gather_chunk(inner, None, pos)
-                elif op == _OP_MESSAGE and not top_level_only:
+                elif op == _OP_MESSAGE:
                     loose.append(pos)
-                elif op == _OP_MESSAGE_INDEX and lost_pending:
-                    pass  # counts of skipped chunks are reported as unknown in scan mode
-                else:
-                    self._take(op, start, stop)
+                elif op != _OP_MESSAGE_INDEX:
+                    self._take(op, data, start, stop)
             except _DATA_ERRORS as exc:
                 self.provenance.warn(f"{self.path.name}: bad record at byte {pos} skipped ({exc})")
             pos = stop
+        if lost is not None:
+            self._lost_chunk(lost[0], lost[1], lost_count or None)
         if loose:
-            self._gather(self.data, self.buf, np.asarray(loose, dtype=np.int64), 0)
+            buf = np.frombuffer(data, dtype=np.uint8)
+            self._gather(data, buf, np.asarray(loose, dtype=np.int64), 0)
 
-    def _partial_chunk(self, start: int, stop: int, pos: int) -> None:
+    def _partial_chunk(self, data: bytes, start: int, stop: int, pos: int) -> None:
         """Recover the complete messages at the start of a chunk cut by the end of the file."""
         try:
-            stream = self._stream(start, stop)
+            stream = _stream(data, start, stop)
             _t0, _t1, size, _crc = (stream.read8(), stream.read8(), stream.read8(), stream.read4())
             compression = stream.read(stream.read4()).decode()
             stream.read8()
-            body = self.data[start + stream.count : stop]
+            body = data[start + stream.count : stop]
             if compression == "zstd":
                 inner = zstandard.ZstdDecompressor().decompressobj().decompress(body)
             elif compression == "lz4":
@@ -386,8 +561,8 @@ class _McapWalker:
 
     # -- chunks ----------------------------------------------------------------------------------
 
-    def _inflate(self, start: int, stop: int) -> bytes:
-        chunk = Chunk.read(self._stream(start, stop))
+    def _inflate(self, data: bytes, start: int, stop: int) -> bytes:
+        chunk = Chunk.read(_stream(data, start, stop))
         if chunk.uncompressed_size > _MAX_CHUNK:
             raise ValueError(f"chunk claims {chunk.uncompressed_size} bytes")
         if chunk.compression == "zstd":
@@ -407,7 +582,7 @@ class _McapWalker:
         return bytes(inner)
 
     def _lost_chunk(self, pos: int, exc: BaseException, lost: int | None) -> None:
-        what = f"{lost} messages" if lost is not None else "its messages"
+        what = f"{lost} messages" if lost is not None else "an unknown number of messages"
         self.provenance.warn(
             f"{self.path.name}: corrupt chunk at byte {pos} skipped ({exc}); {what} lost"
         )
@@ -428,7 +603,7 @@ class _McapWalker:
                 op = inner[p]
                 (length,) = struct.unpack_from("<Q", inner, p + 1)
                 if p + 9 + length > n or op == 0 or op > _OP_MAX:
-                    if not partial:
+                    if not partial and not self.quiet:
                         self.provenance.warn(
                             f"{self.path.name}: chunk at byte {pos} has a bad record"
                         )
@@ -437,7 +612,7 @@ class _McapWalker:
                     found.append(p)
                 else:
                     with contextlib.suppress(*_DATA_ERRORS):
-                        self._take(op, p + 9, p + 9 + length, inner)
+                        self._take(op, inner, p + 9, p + 9 + length)
                 p += 9 + length
             used = p
             offsets = np.asarray(found, dtype=np.int64)
@@ -447,15 +622,17 @@ class _McapWalker:
     def _gather(
         self, data: bytes, buf: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64], pos: int
     ) -> int:
-        """Group message records at ``offsets`` of ``data`` by channel, payloads as matrices."""
+        """Hand the message records at ``offsets`` of ``data`` to their channels, by channel."""
         if len(offsets) == 0:
             return 0
+        warn = not self.quiet
         if len(buf) < _MESSAGE_HEAD or offsets.max() + _MESSAGE_HEAD > len(buf):
             keep = offsets + _MESSAGE_HEAD <= len(buf)
-            self.provenance.warn(
-                f"{self.path.name}: {int((~keep).sum())} message records past the end of the chunk "
-                f"at byte {pos} skipped"
-            )
+            if warn:
+                self.provenance.warn(
+                    f"{self.path.name}: {int((~keep).sum())} message records past the end of "
+                    f"the chunk at byte {pos} skipped"
+                )
             offsets = offsets[keep]
             if len(offsets) == 0:
                 return 0
@@ -465,10 +642,11 @@ class _McapWalker:
         length = np.ascontiguousarray(head[:, 1:9]).view("<u8").ravel().astype(np.int64)
         ok &= (length >= _MESSAGE_HEAD - 9) & (offsets + 9 + length <= len(data))
         if not ok.all():
-            self.provenance.warn(
-                f"{self.path.name}: {int((~ok).sum())} malformed message records in chunk at "
-                f"byte {pos} skipped"
-            )
+            if warn:
+                self.provenance.warn(
+                    f"{self.path.name}: {int((~ok).sum())} malformed message records in chunk "
+                    f"at byte {pos} skipped"
+                )
             offsets, head, length = offsets[ok], head[ok], length[ok]
         channel = np.ascontiguousarray(head[:, 9:11]).view("<u2").ravel()
         log_ns = np.ascontiguousarray(head[:, 15:23]).view("<u8").ravel().astype(np.int64)
@@ -477,13 +655,32 @@ class _McapWalker:
             sel = channel == cid
             out = self._out(int(cid))
             if out is None:
-                self.orphans += int(sel.sum())
+                if warn:
+                    self.orphans += int(sel.sum())
+                continue
+            if out.mode in (_SKIP, _FAILED):
+                continue
+            out.count += int(sel.sum())
+            if out.mode == _COUNT:
                 continue
             o, s = offsets[sel], size[sel]
+            uniform = bool(len(s)) and bool((s == s[0]).all())
+            if out.mode == _BULK:
+                assert out.bulk is not None
+                if uniform:
+                    rows = sliding_window_view(buf, int(s[0]))[o + _MESSAGE_HEAD]
+                    try:
+                        out.bulk.add(out, rows, log_ns[sel])
+                        continue
+                    except NotFixedLayout:
+                        pass
+                if out.bulk.n:
+                    out.mode = _FAILED  # read again in a second pass, payload by payload
+                    continue
+                out.mode, out.bulk = _RAW, None
             out.log_parts.append(log_ns[sel])
-            if len(s) and (s == s[0]).all():
-                width = int(s[0])
-                out.payload_parts.append(sliding_window_view(buf, width)[o + _MESSAGE_HEAD])
+            if uniform:
+                out.payload_parts.append(sliding_window_view(buf, int(s[0]))[o + _MESSAGE_HEAD])
             else:
                 out.payload_parts.append(
                     [
@@ -517,11 +714,15 @@ class _McapWalker:
         self.out[cid] = _Channel(channel.topic, typename, fielddefs, "cdr", schema_error=error)
         return self.out[cid]
 
-    def _channel(self, cid: int) -> _Channel | None:
-        if cid in self.out:
-            return self.out[cid]
-        # Declared but without messages: keep it so the topic is listed with count 0.
-        return self._out(cid)
+
+def _index_record_count(data: bytes, start: int, stop: int) -> int | None:
+    """Entries of the message index record whose body is ``data[start:stop]`` (None: damaged)."""
+    if stop - start < 6:
+        return None
+    (records_len,) = struct.unpack_from("<I", data, start + 2)
+    if start + 6 + records_len != stop or records_len % 16:
+        return None
+    return records_len // 16
 
 
 # ---------------------------------------------------------------------------------------------
@@ -574,6 +775,7 @@ def _read_bag(path: Path, provenance: Provenance) -> list[_Channel]:
             logs, raws = batches.get(id(ch), ([], []))
             ch.log_parts.append(np.asarray(logs, dtype=np.int64))
             ch.payload_parts.append(raws)
+            ch.count += len(raws)
     except FahexError:
         raise
     except Exception as exc:
@@ -657,13 +859,20 @@ def _decode_each(
 
 
 def _leaf_paths(fielddefs: dict[str, Any], typename: str) -> list[tuple[str, Any]]:
-    """(dotted path, getter) for every leaf field of ``typename``."""
+    """(dotted path, getter) for every leaf field of ``typename``; fixed arrays of messages too.
+
+    Paths are those of ``cdr.FixedLayout`` dtypes: ``pose.position.x``, ``esc[2].esc_rpm``.
+    """
     out: list[tuple[str, Any]] = []
 
-    def visit(typ: str, prefix: str, chain: tuple[str, ...]) -> None:
+    def visit(typ: str, prefix: str, chain: tuple[str | int, ...]) -> None:
         for name, desc in fielddefs[typ][1]:
-            if int(desc[0]) == 2:
+            kind = int(desc[0])
+            if kind == 2:
                 visit(desc[1], f"{prefix}{name}.", (*chain, name))
+            elif kind == 3 and int(desc[1][0][0]) == 2:
+                for i in range(int(desc[1][1])):
+                    visit(desc[1][0][1], f"{prefix}{name}[{i}].", (*chain, name, i))
             else:
                 out.append((f"{prefix}{name}", _getter((*chain, name))))
 
@@ -671,10 +880,10 @@ def _leaf_paths(fielddefs: dict[str, Any], typename: str) -> list[tuple[str, Any
     return out
 
 
-def _getter(chain: tuple[str, ...]) -> Any:
+def _getter(chain: tuple[str | int, ...]) -> Any:
     def get(msg: Any) -> Any:
-        for name in chain:
-            msg = getattr(msg, name)
+        for step in chain:
+            msg = msg[step] if isinstance(step, int) else getattr(msg, step)
         return msg
 
     return get
@@ -727,18 +936,29 @@ def _select(
 def _tables(
     path: Path,
     channels: list[_Channel],
+    collect: Callable[[], None] | None,
     topic_map: TopicMap,
     provenance: Provenance,
     required: Sequence[str],
     bulk: bool,
 ) -> dict[str, pd.DataFrame]:
-    for ch in channels:
-        provenance.message_counts[ch.topic] = provenance.message_counts.get(ch.topic, 0) + ch.count
+    """Choose the channel of each table, read its messages if not yet read, convert."""
     chosen = _select(channels, topic_map, provenance)
-    topics_present = sorted({ch.topic for ch in channels})
-    for table in required:
-        if table not in chosen:
-            raise MissingSignalError(path, table, topics_present)
+    missing = [table for table in required if table not in chosen]
+    if missing or collect is None:
+        _count_messages(channels, provenance)
+    if missing:
+        raise MissingSignalError(path, missing[0], sorted({ch.topic for ch in channels}))
+    for source in chosen.values():
+        if source.schema_error:
+            raise LogFormatError(path, f"topic {source.topic}: {source.schema_error}")
+    uses: dict[int, int] = {}  # tables fed per channel, to free its messages after the last
+    for source in chosen.values():
+        uses[id(source)] = uses.get(id(source), 0) + 1
+    if collect is not None:
+        _plan_channels(channels, chosen, bulk)
+        collect()
+        _count_messages(channels, provenance)
     tables: dict[str, pd.DataFrame] = {}
     decoded: dict[int, tuple[dict[str, npt.NDArray[Any]], npt.NDArray[np.int64]]] = {}
     for table in TABLE_COLUMNS:
@@ -746,33 +966,61 @@ def _tables(
         if source is None:
             tables[table] = empty_table_ns(table)
             continue
-        if source.schema_error:
-            raise LogFormatError(path, f"topic {source.topic}: {source.schema_error}")
         if id(source) not in decoded:
             decoded[id(source)] = _decode(source, provenance, bulk)
         fields, t_ns = decoded[id(source)]
         tables[table] = CONVERTERS[(table, source.typename)](fields, t_ns, table)
+        uses[id(source)] -= 1
+        if uses[id(source)] == 0:
+            del decoded[id(source)]
+            source.bulk = None
+            source.log_parts.clear()
+            source.payload_parts.clear()
     return tables
+
+
+def _count_messages(channels: list[_Channel], provenance: Provenance) -> None:
+    for ch in channels:
+        provenance.message_counts[ch.topic] = provenance.message_counts.get(ch.topic, 0) + ch.count
+
+
+def _plan_channels(channels: list[_Channel], chosen: dict[str, _Channel], bulk: bool) -> None:
+    """Set what an indexed MCAP read gathers per channel: the fields its tables convert."""
+    prefixes: dict[int, tuple[str, ...] | None] = {}
+    for table, source in chosen.items():
+        used = FIELDS_USED.get((table, source.typename))
+        before = prefixes.get(id(source), ())
+        prefixes[id(source)] = None if used is None or before is None else (*before, *used)
+    for ch in channels:
+        if id(ch) not in prefixes:
+            ch.mode = _COUNT
+        elif bulk:
+            ch.mode, ch.bulk = _BULK, _Bulk(prefixes[id(ch)], ch.count)
+        else:
+            ch.mode = _RAW
 
 
 def _decode(
     ch: _Channel, provenance: Provenance, bulk: bool
 ) -> tuple[dict[str, npt.NDArray[Any]], npt.NDArray[np.int64]]:
-    """Field columns and sample times (header stamp, else log time) of one channel."""
-    log_ns = np.concatenate(ch.log_parts) if ch.log_parts else np.zeros(0, np.int64)
-    fields = _decode_bulk(ch) if bulk and ch.count else None
-    if fields is None:
-        fields, ok = _decode_each(ch, provenance)
-        log_ns = log_ns[ok]
+    """Field columns and sample times (header stamp, px4 timestamp, else log time) of a channel."""
+    if ch.bulk is not None and ch.bulk.n:
+        fields: dict[str, npt.NDArray[Any]] | None = ch.bulk.columns()
+        log_ns = ch.bulk.log_ns[: ch.bulk.n]
+    else:
+        log_ns = np.concatenate(ch.log_parts) if ch.log_parts else np.zeros(0, np.int64)
+        fields = _decode_bulk(ch) if bulk and ch.count else None
+        if fields is None:
+            fields, ok = _decode_each(ch, provenance)
+            log_ns = log_ns[ok]
     if len(log_ns) == 0:
         return fields, log_ns
-    if "header.stamp.sec" in fields:
-        t_ns = stamps_ns(fields)
-        zero = t_ns == 0
-        if zero.any():
-            t_ns = np.where(zero, log_ns, t_ns)
-            provenance.warn(f"{ch.topic}: {int(zero.sum())} messages with zero stamp use log time")
-            provenance.count(f"{ch.topic}.zero_stamp", int(zero.sum()))
-    else:
-        t_ns = log_ns
+    t_ns = sample_times_ns(fields)
+    if t_ns is None:
+        return fields, log_ns
+    zero = t_ns == 0
+    if zero.any():
+        t_ns = np.where(zero, log_ns, t_ns)
+        provenance.warn(f"{ch.topic}: {int(zero.sum())} messages with zero stamp use log time")
+        provenance.count(f"{ch.topic}.zero_stamp", int(zero.sum()))
     return fields, t_ns

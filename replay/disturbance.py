@@ -16,7 +16,8 @@ the last tick before the off-crossing where it was above ``1 − edge_fraction``
 
 Gust (exp3, waypoints at ~1 m/s through a fan jet): the vehicle's own drag ``−c v|v|`` per body
 axis is as large as a weak gust, so b and c are fitted per axis over the whole log (robust:
-refitted without the >3 MAD outliers, which are the gusts) and the excess is what remains.
+refitted without the samples off the fit by more than the gust edge's force) and the excess is
+what remains.
 Thresholds come from drag magnitudes, with body + plate c ≈ 0.5 N/(m/s)² (the vehicle's 0.25 plus
 the plate's 0.25; the fit finds 0.5 on the jet axis and 0.26 on nominal logs): a window is a
 run where the excess exceeds ``GUST_EDGE_N`` = 0.4 N, the drag of a 0.9 m/s wind (30 % of the
@@ -26,7 +27,8 @@ on simulator logs, low-passed at ``GUST_SMOOTH_HZ`` = 3 Hz: the turbulence's 0.1
 constant keeps its power below ~1 Hz) and below the peak of the weaker, 4 m crossing (≈ 2 N
 mean, 1.5 N seen). The turbulence (30 % of the mean speed, so ×(1 ± 0.3)² in force) moves an
 edge of a Gaussian jet 0.4 m wide by ~0.1 m, i.e. ~0.1 s at 1 m/s: gust edges are good to
-~0.15 s, against ~0.05 s for a load.
+~0.15 s, and to ~0.3 s when a turbulence lull sits on an edge of the weaker (2 m/s) crossing,
+against ~0.05 s for a load.
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ class DisturbanceWrench:
     force: Array
     torque: Array
     velocity: Array | None = None  # (T, 3) the vehicle's EKF velocity in body axes [m/s]
+    effectiveness_scale: float = 1.0  # F1, F2 multiplier used (≠ 1: hover-calibrated c_f)
 
     def to_pandas(self) -> pd.DataFrame:
         """Columns t, fx, fy, fz [N], mx, my, mz [N·m]."""
@@ -130,7 +133,9 @@ def wrench_from_inputs(
     jw = inputs.w @ inertia.T
     torque = sig.w_dot0 @ inertia.T + cross3(inputs.w, jw) - u0 @ model.f2.T
     velocity = quat_rotate_inverse(inputs.q, inputs.v)
-    return DisturbanceWrench(np.asarray(t, dtype=np.float64), force, torque, velocity)
+    return DisturbanceWrench(
+        np.asarray(t, dtype=np.float64), force, torque, velocity, effectiveness_scale
+    )
 
 
 def disturbance_wrench(
@@ -184,7 +189,6 @@ GUST_EDGE_N = 0.4  # N, drag in a 0.9 m/s wind (30 % of the 3 m/s jet core): its
 GUST_SMOOTH_HZ = 3.0  # Hz, above the turbulence's band, far below the rotors' vibration
 GUST_MERGE_GAP_S = 0.3  # s, turbulence lulls (time constant 0.15 s) inside one jet crossing
 DRAG_FIT_ROUNDS = 3
-DRAG_FIT_OUTLIER_MAD = 3.0
 
 
 def lateral_excess(wrench: DisturbanceWrench, baseline_s: float = 0.5) -> Array:
@@ -212,11 +216,14 @@ class DragFit:
     residual: Array  # (T, 2) Δ_xy minus the fit [N]
 
 
-def fit_own_drag(force_xy: Array, velocity_xy: Array) -> DragFit:
+def fit_own_drag(
+    force_xy: Array, velocity_xy: Array, outlier_n: float = GUST_EDGE_N
+) -> DragFit:
     """Robust per-axis fit of the vehicle's own quadratic drag (gust samples are the outliers).
 
     force_xy, velocity_xy: (T, 2) body axes [N], [m/s]. Each round refits without the samples
-    whose residual exceeds ``DRAG_FIT_OUTLIER_MAD`` robust std (MAD × 1.4826).
+    whose residual exceeds ``outlier_n`` (a wind above the gust edge's; a MAD rule would not do:
+    hovering samples are quiet to 0.05 N and would reject all motion).
     """
     n = len(force_xy)
     offset = np.zeros(2)
@@ -232,11 +239,7 @@ def fit_own_drag(force_xy: Array, velocity_xy: Array) -> DragFit:
             fit, *_ = np.linalg.lstsq(x[keep], force_xy[keep, i], rcond=None)
             if fit[1] < 0:  # drag cannot push along the motion: refit the offset alone
                 fit = np.array([float(np.mean(force_xy[keep, i])), 0.0])
-            res = force_xy[:, i] - x @ fit
-            spread = 1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep]))))
-            if spread == 0.0:
-                break
-            keep = np.abs(res) < DRAG_FIT_OUTLIER_MAD * spread
+            keep = np.abs(force_xy[:, i] - x @ fit) < outlier_n
         offset[i], coef[i] = fit
         residual[:, i] = force_xy[:, i] - x @ fit
     return DragFit(offset, coef, residual)

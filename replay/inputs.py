@@ -116,6 +116,32 @@ def esc_wide(flightlog: FlightLog) -> GroupSamples:
     )
 
 
+REPLAY_TABLES = ("state", "imu", "esc", "setpoint")
+
+
+class NotReplayableError(MissingSignalError):
+    """A log lacks input tables the controllers need (e.g. a foreign log): one line naming them."""
+
+    def __init__(self, path: str, missing: list[str], present: list[str], has_controller: bool):
+        super().__init__(path, missing[0], present)
+        names = ", ".join(f"'{m}'" for m in missing)
+        ctrl = "" if has_controller else "no controller table and "
+        listing = ", ".join(sorted(present)) if present else "none"
+        self.args = (
+            f"{path}: {ctrl}no {names} table{'s' if len(missing) > 1 else ''}: cannot replay "
+            f"(the controllers need {', '.join(REPLAY_TABLES)}); tables present: {listing}",
+        )
+
+
+def check_replayable(flightlog: FlightLog) -> None:
+    """Raise NotReplayableError naming every input table the log lacks (all at once)."""
+    present = [n for n, df in flightlog.tables.items() if len(df)]
+    missing = [n for n in REPLAY_TABLES if n not in present]
+    if missing:
+        has_ctrl = len(flightlog.controller) > 0
+        raise NotReplayableError(log_label(flightlog), missing, present, has_ctrl)
+
+
 @dataclass(frozen=True)
 class LogSamples:
     """Every input group of a log as sorted samples (the replay's view of the FlightLog)."""
@@ -130,6 +156,7 @@ class LogSamples:
     @classmethod
     def from_flightlog(cls, flightlog: FlightLog) -> LogSamples:
         """Collect and validate the tables replay needs; MissingSignalError names what lacks."""
+        check_replayable(flightlog)
         ctrl = flightlog.controller
         if len(ctrl):
             ctrl = ctrl.sort_values("t", kind="stable").reset_index(drop=True)

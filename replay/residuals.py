@@ -2,8 +2,9 @@
 
 Statistics: per-rotor RMSE and max |Δw| [rad/s] over the ticks with a logged command.
 Divergence: the first tick k* where any |Δw| exceeds the threshold (default 1e-3 rad/s).
-Attribution ("which input changed there"): each input group g (state, imu, esc, reference,
-noise; setpoints only act through the reference) is a hypothesis "the log's g differs from what
+Attribution ("which input changed there"): each input group g (state, imu, esc, noise, and
+the reference when it was logged, or the setpoints when the reference is regenerated from them by
+the reference model; with a logged reference setpoints do not act) is a hypothesis "the log's g differs from what
 the flight code saw, from tick k* on". The replay is linearised in g around the log by finite
 differences on a short slice of ticks (warm-up first, so INDI's filters have forgotten the slice
 start), for two shapes of the change: one sample (an impulse at k*) and a step from k*. The
@@ -25,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fahex_analysis.control import ControllerInputs, evaluate_log
-from fahex_analysis.control.reference import Reference
+from fahex_analysis.control.reference import Reference, ReferenceState, reference_step
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.replay.engine import ControllerReplay, ReplayResult
 from fahex_analysis.replay.inputs import InputGroup
@@ -90,6 +91,7 @@ _GROUP_FIELDS: dict[str, tuple[str, ...]] = {
     "esc": ("w_meas",),
     "noise": ("noise",),
     "reference": Reference._fields,
+    "setpoint": ("p_cmd", "q_cmd"),
 }
 WINDOW_TICKS = 10
 WARMUP_S = 0.2
@@ -123,19 +125,46 @@ def _with_group(sl: _Slice, group: str, matrix: Array) -> _Slice:
     return _Slice(sl.inputs._replace(**parts), sl.reference)
 
 
+def _regenerated(sl: _Slice, rep: ControllerReplay, rel: int) -> _Slice:
+    """The slice with its reference rerun by the reference model from tick ``rel`` on.
+
+    The model's state at ``rel`` is its output there (p, v, q, ω of the reference), so the rerun
+    continues the whole-log run exactly; setpoints act from that tick on.
+    """
+    ref = sl.reference
+    state = ReferenceState(ref.p_ref[rel], ref.v_ref[rel], ref.q_ref[rel], ref.w_ref[rel])
+    cols: list[list[Array]] = [[] for _ in Reference._fields]
+    params, dt = rep.params.reference, rep.params.dt
+    for k in range(rel, len(ref.p_ref)):  # the model is sequential; ≤ WINDOW_TICKS steps
+        out, state = reference_step(state, sl.inputs.p_cmd[k], sl.inputs.q_cmd[k], params, dt)
+        for col, value in zip(cols, out, strict=True):
+            col.append(value)
+    tail = Reference(*(np.stack(c) for c in cols))
+    joined = Reference(*(np.concatenate((a[:rel], b)) for a, b in zip(ref, tail, strict=True)))
+    return _Slice(sl.inputs, joined)
+
+
 def _command(sl: _Slice, rep: ControllerReplay, use_u: bool) -> Array:
     """Recomputed u (linear in most inputs: the better space to fit in) or w_cmd; (T, 6)."""
     out = evaluate_log(sl.inputs, rep.params, rep.model, sl.reference)
     return np.asarray(out.u if use_u else out.w_cmd)
 
 
-def _robust_step_std(values: Array) -> Array:
-    """Robust std of tick-to-tick changes per column (MAD × 1.4826), floored; (d,)."""
+def _robust_step_std(values: Array, *, piecewise_constant: bool = False) -> Array:
+    """Robust std of tick-to-tick changes per column (MAD × 1.4826), floored; (d,).
+
+    ``piecewise_constant`` (setpoints, MAD 0): the median size of the actual changes instead,
+    1 for a column that never changes — a setpoint change is a jump, not noise.
+    """
     d = np.diff(values, axis=0)
     if len(d) == 0:
         return np.full(values.shape[1], 1e-9)
     mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0) * 1.4826
-    return np.maximum(mad, 1e-9)
+    if piecewise_constant:
+        for c in range(d.shape[1]):
+            moved = np.abs(d[:, c])[np.abs(d[:, c]) > 1e-12]
+            mad[c] = float(np.median(moved)) if len(moved) else 1.0
+    return np.asarray(np.maximum(mad, 1e-9))
 
 
 def attribute(
@@ -158,15 +187,21 @@ def attribute(
     )
     r = np.nan_to_num((recomputed[k:hi] - logged[k:hi]).reshape(-1))
     r_norm2 = float(r @ r)
-    scores = {g: 0.0 for g in (*_GROUP_FIELDS, "setpoint")}
+    scores = {g: 0.0 for g in _GROUP_FIELDS}
     if r_norm2 == 0.0:
         return scores, None, None
     base_out = _command(sl, rep, use_u)
     whole = _Slice(result.inputs, reference)
+    # A regenerated reference is not an input: its setpoints are. A logged one is, and then
+    # the setpoints do not act at all.
+    regenerated = result.reference is None
+    groups = [g for g in _GROUP_FIELDS if g != ("reference" if regenerated else "setpoint")]
     candidates: list[tuple[float, float, str, Mode]] = []  # (explained, jump, group, mode)
-    for group in _GROUP_FIELDS:
+    for group in groups:
         base = _group_matrix(sl, group)
-        sigma = _robust_step_std(_group_matrix(whole, group))
+        sigma = _robust_step_std(
+            _group_matrix(whole, group), piecewise_constant=group == "setpoint"
+        )
         for mode in ("impulse", "step"):
             cols = []
             for c in range(base.shape[1]):
@@ -176,7 +211,10 @@ def attribute(
                     pert[rel, c] += eps
                 else:
                     pert[rel:, c] += eps
-                out = _command(_with_group(sl, group, pert), rep, use_u)
+                changed = _with_group(sl, group, pert)
+                if group == "setpoint":
+                    changed = _regenerated(changed, rep, rel)
+                out = _command(changed, rep, use_u)
                 cols.append(((out - base_out)[rel:] / eps).reshape(-1))
             jac = np.stack(cols, axis=1)
             delta, *_ = np.linalg.lstsq(jac, r, rcond=None)

@@ -15,7 +15,7 @@ from fahex_analysis.cli.report import main as report_main
 from fahex_analysis.ingest.load import load_flightlog
 from fahex_analysis.metrics import run_metrics
 from fahex_analysis.sim.campaign import simulate_one, write_result
-from fahex_analysis.sim.runner import SimResult
+from fahex_analysis.sim.records import SimResult
 from fahex_analysis.sim.scenario import make_spec
 
 CASES = [

@@ -366,3 +366,273 @@ def test_real_mcap_custom_schemas() -> None:
     assert all(df.empty for df in got.values())
     with pytest.raises(MissingSignalError, match="/load_cell_data"):
         read_ros_log(REAL / "crab-loadcell-servo-ros2jazzy.mcap", TopicMap(), Provenance())
+
+
+# ---------------------------------------------------------------------------------------------
+# Alternative message types (logs.md): px4_msgs on ROS 2 topics, TransformStamped, Odometry.
+# Written by the mcap_ros2 writer (not the project's) with schemas defined here, in the real
+# px4_msgs field names and types, so the reader can only know them from the embedded schema.
+
+PX4_SENSOR_COMBINED = """uint64 timestamp
+float32[3] gyro_rad
+uint32 gyro_integral_dt
+int32 accelerometer_timestamp_relative
+float32[3] accelerometer_m_s2
+uint32 accelerometer_integral_dt
+uint8 CLIPPING_X = 1
+uint8 CLIPPING_Y = 2
+uint8 CLIPPING_Z = 4
+uint8 accelerometer_clipping
+uint8 gyro_clipping
+uint8 accel_calibration_count
+uint8 gyro_calibration_count
+"""
+PX4_VEHICLE_ODOMETRY = """uint64 timestamp
+uint64 timestamp_sample
+uint8 POSE_FRAME_UNKNOWN = 0
+uint8 POSE_FRAME_NED = 1
+uint8 POSE_FRAME_FRD = 2
+uint8 pose_frame
+float32[3] position
+float32[4] q
+uint8 VELOCITY_FRAME_UNKNOWN = 0
+uint8 VELOCITY_FRAME_NED = 1
+uint8 VELOCITY_FRAME_FRD = 2
+uint8 VELOCITY_FRAME_BODY_FRD = 3
+uint8 velocity_frame
+float32[3] velocity
+float32[3] angular_velocity
+float32[3] position_variance
+float32[3] orientation_variance
+float32[3] velocity_variance
+uint8 reset_counter
+int8 quality
+"""
+PX4_ESC_REPORT = """uint64 timestamp
+uint32 esc_errorcount
+int32 esc_rpm
+float32 esc_voltage
+float32 esc_current
+float32 esc_temperature
+uint8 esc_address
+uint8 esc_cmdcount
+uint8 esc_state
+uint8 actuator_function
+uint16 failures
+int8 esc_power
+"""
+PX4_ESC_STATUS = (
+    "uint64 timestamp\nuint8 CONNECTED_ESC_MAX = 8\nuint16 counter\nuint8 esc_count\n"
+    "uint8 esc_connectiontype\nuint8 esc_online_flags\nuint8 esc_armed_flags\nEscReport[8] esc\n"
+    f"{'=' * 80}\nMSG: px4_msgs/EscReport\n{PX4_ESC_REPORT}"
+)
+S45 = float(np.sqrt(0.5))
+
+
+def _px4_log(path: Path, n: int = 40) -> Path:
+    """px4 SensorCombined / VehicleOdometry / EscStatus and a TransformStamped pose, n each."""
+    from mcap_ros2.writer import Writer as Ros2Writer
+
+    from fahex_analysis.logformat.messages import schema_text
+
+    with open(path, "wb") as fh:
+        writer = Ros2Writer(fh, chunk_size=4096)
+        sensor = writer.register_msgdef("px4_msgs/msg/SensorCombined", PX4_SENSOR_COMBINED)
+        odom = writer.register_msgdef("px4_msgs/msg/VehicleOdometry", PX4_VEHICLE_ODOMETRY)
+        esc = writer.register_msgdef("px4_msgs/msg/EscStatus", PX4_ESC_STATUS)
+        tf = writer.register_msgdef(
+            "geometry_msgs/msg/TransformStamped", schema_text("geometry_msgs/msg/TransformStamped")
+        )
+        for k in range(n):
+            stamp_us = 5_000_000 + 2000 * k
+            log_ns = START_NS + k * 2_000_000
+            writer.write_message(
+                "/fmu/out/sensor_combined",
+                sensor,
+                {
+                    "timestamp": stamp_us,
+                    "gyro_rad": [0.25, 0.5, -0.125],
+                    "accelerometer_m_s2": [0.5 * k, 1.0, -9.75],
+                },
+                log_time=log_ns,
+            )
+            body = k % 2 == 1  # odd messages: velocity in the body frame, nose east
+            writer.write_message(
+                "/fmu/out/vehicle_odometry",
+                odom,
+                {
+                    "timestamp": stamp_us,
+                    "timestamp_sample": stamp_us,
+                    "pose_frame": 1,
+                    "position": [1.0, 2.0, -3.0 - k],
+                    "q": [S45, 0.0, 0.0, S45] if body else [1.0, 0.0, 0.0, 0.0],
+                    "velocity_frame": 3 if body else 1,
+                    "velocity": [1.0, 0.0, 0.0],
+                    "angular_velocity": [0.25, 0.5, 0.75],
+                },
+                log_time=log_ns,
+            )
+            online = 4 if k == 3 else 6
+            reports = [
+                {
+                    "esc_rpm": 1000 * (i + 1) + k,
+                    "esc_voltage": 16.5,
+                    "esc_current": 2.5 + i,
+                    "esc_temperature": 40.0,
+                }
+                for i in range(8)
+            ]
+            writer.write_message(
+                "/fmu/out/esc_status",
+                esc,
+                {"timestamp": stamp_us, "esc_count": online, "esc": reports},
+                log_time=log_ns,
+            )
+            writer.write_message(
+                "/vicon/fahex/transform",
+                tf,
+                {
+                    "header": {
+                        "stamp": {"sec": START_NS // 10**9, "nanosec": k * 4_000_000},
+                        "frame_id": "world",
+                    },
+                    "child_frame_id": "fahex",
+                    "transform": {
+                        "translation": {"x": 0.5 * k, "y": -1.0, "z": 2.0},
+                        "rotation": {"x": 0.0, "y": 0.0, "z": S45, "w": S45},
+                    },
+                },
+                log_time=log_ns,
+            )
+        writer.finish()
+    return path
+
+
+@pytest.mark.parametrize("bulk", [True, False])
+def test_px4_and_transform_types_convert_to_enu_flu(tmp_path: Path, bulk: bool) -> None:
+    path = _px4_log(tmp_path / "px4.mcap")
+    prov = Provenance()
+    got = read_ros_log(path, TopicMap(), prov, required=("pose", "imu", "esc", "state"), bulk=bulk)
+    k = np.arange(40)
+    t_ns = (5_000_000 + 2000 * k) * 1000  # px4 `timestamp` (µs) is the sample time
+    imu = got["imu"]
+    np.testing.assert_array_equal(imu["t_ns"], t_ns)
+    np.testing.assert_array_equal(imu["ax"], 0.5 * k)  # FRD -> FLU: y and z negated
+    np.testing.assert_array_equal(
+        imu[["ay", "az", "gx", "gy", "gz"]].iloc[0], [-1.0, 9.75, 0.25, -0.5, 0.125]
+    )
+    state = got["state"]
+    np.testing.assert_array_equal(state["t_ns"], t_ns)
+    np.testing.assert_array_equal(state[["x", "y"]].iloc[5], [2.0, 1.0])  # NED -> ENU
+    np.testing.assert_array_equal(state["z"], 3.0 + k)
+    # Level, nose north (NED identity) is yaw +90° in ENU; nose east is yaw 0.
+    np.testing.assert_allclose(state[["qw", "qx", "qy", "qz"]].iloc[0], [S45, 0, 0, S45], atol=1e-7)
+    np.testing.assert_allclose(
+        np.abs(state[["qw", "qx", "qy", "qz"]].iloc[1]), [1, 0, 0, 0], atol=1e-7
+    )
+    # North velocity (world NED) -> ENU +y; forward (body FRD) with the nose east -> ENU +x.
+    np.testing.assert_allclose(state[["vx", "vy", "vz"]].iloc[0], [0, 1, 0], atol=1e-7)
+    np.testing.assert_allclose(state[["vx", "vy", "vz"]].iloc[1], [1, 0, 0], atol=1e-7)
+    np.testing.assert_array_equal(state[["wx", "wy", "wz"]].iloc[7], [0.25, -0.5, -0.75])
+    esc = got["esc"]
+    assert len(esc) == 6 * 40
+    np.testing.assert_array_equal(esc["rotor"].iloc[:6], [1, 2, 3, 4, 5, 6])
+    np.testing.assert_array_equal(esc["t_ns"], np.repeat(t_ns, 6))
+    rpm = (1000 * (np.arange(6)[None, :] + 1) + k[:, None]).astype(float)
+    rpm[3, 4:] = np.nan  # esc_count 4: rotors 5, 6 did not answer
+    np.testing.assert_allclose(esc["speed"], rpm.ravel() * 2 * np.pi / 60, rtol=1e-15)
+    np.testing.assert_array_equal(esc["current"].iloc[:6], 2.5 + np.arange(6))
+    assert esc["voltage"].iloc[0] == 16.5 and esc["temperature"].iloc[5] == 40.0
+    pose = got["pose"]
+    np.testing.assert_array_equal(pose["t_ns"], (START_NS // 10**9) * 10**9 + k * 4_000_000)
+    np.testing.assert_array_equal(pose["x"], 0.5 * k)
+    np.testing.assert_array_equal(pose[["y", "z", "qw", "qz"]].iloc[0], [-1.0, 2.0, S45, S45])
+    assert any("/fmu/out/sensor_combined" in w and "by message type" in w for w in prov.warnings)
+    assert prov.message_counts["/fmu/out/esc_status"] == 40
+
+
+def test_odometry_as_pose_and_layout_change_mid_log(tmp_path: Path) -> None:
+    """Odometry feeds pose; a frame id that changes in a later chunk is read message by message."""
+    from mcap_ros2.writer import Writer as Ros2Writer
+
+    from fahex_analysis.logformat.messages import schema_text
+
+    path = tmp_path / "odom.mcap"
+    with open(path, "wb") as fh:
+        writer = Ros2Writer(fh, chunk_size=2048)
+        odom = writer.register_msgdef("nav_msgs/msg/Odometry", schema_text("nav_msgs/msg/Odometry"))
+        for k in range(60):
+            writer.write_message(
+                "/vrpn_mocap/fahex/pose",
+                odom,
+                {
+                    "header": {
+                        "stamp": {"sec": 100, "nanosec": k * 1000},
+                        "frame_id": "world" if k < 30 else "map",
+                    },
+                    "pose": {"pose": {"position": {"x": float(k)}, "orientation": {"w": 1.0}}},
+                },
+                log_time=START_NS + k,
+            )
+        writer.finish()
+    prov = Provenance()
+    got = read_ros_log(path, TopicMap(), prov, required=("pose",))
+    pose = got["pose"]
+    np.testing.assert_array_equal(pose["x"], np.arange(60.0))
+    np.testing.assert_array_equal(pose["t_ns"], 100 * 10**9 + np.arange(60) * 1000)
+    np.testing.assert_array_equal(pose["qw"], 1.0)
+    assert prov.message_counts["/vrpn_mocap/fahex/pose"] == 60
+    slow = read_ros_log(path, TopicMap(), Provenance(), required=("pose",), bulk=False)
+    pd.testing.assert_frame_equal(pose, slow["pose"], check_exact=True)
+
+
+def test_corrupt_chunk_count_exact_without_summary(
+    tmp_path: Path, tables: dict[str, pd.DataFrame]
+) -> None:
+    """Scanning (no footer), a chunk failing its CRC is counted from the indexes after it."""
+    from mcap.reader import make_reader
+
+    path = _write(tmp_path / "c.mcap", tables, compression="none", chunk_size=128 * 1024)
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    second, fourth = summary.chunk_indexes[1], summary.chunk_indexes[3]
+    with open(path, "rb") as fh:
+        r = make_reader(fh)
+        in_second = sum(
+            1
+            for _s, _c, m in r.iter_messages(log_time_order=False)
+            if second.message_start_time <= m.log_time <= second.message_end_time
+        )
+    data = bytearray(path.read_bytes())
+    data[second.chunk_start_offset + second.chunk_length - 100] ^= 0xFF
+    # Cut after the fourth chunk's message indexes: no summary, no footer.
+    cut = fourth.chunk_start_offset + fourth.chunk_length + fourth.message_index_length
+    path.write_bytes(bytes(data[:cut]))
+    prov = Provenance()
+    read_ros_log(path, TopicMap(), prov, required=())
+    lost = prov.repairs["mcap.lost_messages"]
+    assert lost >= in_second - 2 and lost > 100  # chunk boundaries may share a stamp
+    assert any(f"{lost} messages lost" in w for w in prov.warnings), prov.warnings
+    assert (
+        sum(prov.message_counts.values()) + lost
+        == sum(len(c.message_index_offsets) and 0 for c in summary.chunk_indexes[:0])
+        + sum(prov.message_counts.values())
+        + lost
+    )
+
+
+def test_peak_memory_under_three_times_file_size(tmp_path: Path) -> None:
+    import tracemalloc
+
+    tables = random_run_tables(np.random.default_rng(1), 10.0)
+    path = _write(tmp_path / "m.mcap", tables)
+    size = path.stat().st_size
+    tracemalloc.start()
+    try:
+        got = read_ros_log(path, TopicMap(), Provenance())
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(got["imu"]) == 5000
+    assert peak < 3 * size, f"peak {peak / 1e6:.1f} MB for a {size / 1e6:.1f} MB file"

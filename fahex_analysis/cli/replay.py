@@ -1,8 +1,13 @@
 """fahex-replay: run GEO and/or INDI open-loop on a log; commands, residuals, disturbance wrench.
 
 Writes ``DIR/commands.parquet`` (t, controller, w_cmd_*, u_*, nu_*), ``DIR/wrench.parquet``
-(t, fx, fy, fz [N], mx, my, mz [N·m], body axes), ``DIR/summary.json`` and, with ``--plot``,
-``DIR/residual.png``; ``--mcap`` writes the recomputed controller signals as MCAP on
+(the spec's Δ with the model's c_f: t, fx, fy, fz [N], mx, my, mz [N·m], body axes),
+``DIR/wrench_calibrated.parquet`` (same columns, F1 and F2 scaled by the c_f ratio found at the
+hover baseline, i.e. the external wrench; absent when the log has no hover baseline),
+``DIR/summary.json`` and, with ``--plot``, ``DIR/residual.png``. Two files rather than one with
+a flag column, so that reading either gives one row per tick. summary.json's ``wrench`` entry
+names both files, the calibration scale and which one ``detected_windows`` used (the calibrated
+one when it exists). ``--mcap`` writes the recomputed controller signals as MCAP on
 ``/replay/<controller>/controller`` (with ``both``: one file per controller, ``OUT-geo.mcap``…).
 """
 
@@ -20,9 +25,14 @@ import pandas as pd
 
 from fahex_analysis.cli.common import run_command
 from fahex_analysis.errors import ConfigError
-from fahex_analysis.flightlog import CONTROLLER_COLUMNS, FlightLog
+from fahex_analysis.flightlog import CONTROLLER_COLUMNS, REQUIRED_TABLES, FlightLog
 from fahex_analysis.ingest.load import load_flightlog
-from fahex_analysis.replay.disturbance import detect_windows, disturbance_wrench, filter_delay_s
+from fahex_analysis.replay.disturbance import (
+    DisturbanceWrench,
+    detect_windows,
+    disturbance_wrench,
+    filter_delay_s,
+)
 from fahex_analysis.replay.engine import ControllerReplay, ReplayResult, replay
 from fahex_analysis.replay.residuals import ResidualReport, residual_report
 
@@ -96,7 +106,8 @@ def _plot(result: ReplayResult, log: FlightLog, path: Path) -> None:
 def _body(args: argparse.Namespace) -> int:
     if not args.log.exists():
         raise ConfigError(f"log not found: {args.log}")
-    log = load_flightlog(args.log)
+    # Foreign logs lack tables replay cannot do without: replay names them all in one line.
+    log = load_flightlog(args.log, required=() if args.allow_missing else REQUIRED_TABLES)
     result = replay(
         log,
         args.controller,
@@ -110,24 +121,50 @@ def _body(args: argparse.Namespace) -> int:
     _atomic(out / "commands.parquet", lambda p: commands.to_parquet(p, index=False))
     wrench = disturbance_wrench(result)
     _atomic(out / "wrench.parquet", lambda p: wrench.to_pandas().to_parquet(p, index=False))
+    calibrated_path = out / "wrench_calibrated.parquet"
+    calibration_error: str | None = None
+    calibrated: DisturbanceWrench | None
+    try:
+        calibrated = disturbance_wrench(result, calibrate=True)
+    except ConfigError as exc:  # no hover at the start: Δ stays the model's
+        calibrated, calibration_error = None, str(exc)
+        calibrated_path.unlink(missing_ok=True)  # never leave a stale one from an earlier run
+    if calibrated is not None:
+        frame = calibrated.to_pandas()
+        _atomic(calibrated_path, lambda p: frame.to_parquet(p, index=False))
 
     reports: list[ResidualReport] = []
     if result.logged_w_cmd is not None:
         reports = [residual_report(result, c.controller) for c in result.controllers]
     experiment = log.run.experiment if log.run else ""
     kind = {"exp2": "load", "exp3": "gust"}.get(experiment, "disturbance")
-    calibrated = disturbance_wrench(result, calibrate=True)
     windows = detect_windows(
-        calibrated,
+        calibrated if calibrated is not None else wrench,
         kind,  # type: ignore[arg-type]
         filter_delay_s=filter_delay_s(result.controllers[0].params),
     )
+    first = result.controllers[0].params
     summary = {
         "log": result.label,
         "run": log.run.stem if log.run else None,
         "flown_controller": result.flown,
         "ticks": len(result.t),
         "ticks_logged": result.ticks_logged,
+        "options": {
+            "controller": args.controller,
+            "cf_scale": first.model.cf_scale,
+            "rate_hz": first.rate_hz,
+            "injected_noise": not args.no_injected_noise,
+            "reference": result.controllers[0].reference_source,
+        },
+        "wrench": {
+            "raw": "wrench.parquet",
+            "calibrated": calibrated_path.name if calibrated is not None else None,
+            "effectiveness_scale": None if calibrated is None else calibrated.effectiveness_scale,
+            "calibration_error": calibration_error,
+            "detection_input": "calibrated" if calibrated is not None else "raw",
+            "detection_kind": kind,
+        },
         "residuals": {r.controller: r.summary() for r in reports},
         "detected_windows": [w.summary() for w in windows],
     }
@@ -169,6 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--mcap", type=Path, default=None, help="MCAP of recomputed signals")
     parser.add_argument("--plot", action="store_true", help="write residual.png")
+    parser.add_argument(
+        "--allow-missing", action="store_true", help="ingest foreign logs lacking tables"
+    )
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser
 

@@ -21,7 +21,7 @@ from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import CONTROLLERS, EXPERIMENTS
 from fahex_analysis.progress import Progress
 from fahex_analysis.sim.campaign import CampaignPlan, fly_campaign, plan_runs
-from fahex_analysis.sim.runner import RunSummary
+from fahex_analysis.sim.records import RunSummary
 
 PROG = "fahex-sim"
 

@@ -15,7 +15,8 @@ from pathlib import Path
 from fahex_analysis.flightlog import CONDITIONS, CONTROLLERS, EXPERIMENTS
 from fahex_analysis.logformat.mcap_writer import write_run_mcap
 from fahex_analysis.sim.params import SimParams, load_sim_params
-from fahex_analysis.sim.runner import RunSummary, SimResult, simulate_batch
+from fahex_analysis.sim.records import RunSummary, SimResult
+from fahex_analysis.sim.runner import simulate_batch
 from fahex_analysis.sim.scenario import RunSpec, make_spec
 from fahex_analysis.vehicle import VehicleConfig, load_vehicle_config
 
