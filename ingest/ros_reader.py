@@ -962,10 +962,10 @@ def _tables(
     tables: dict[str, pd.DataFrame] = {}
     decoded: dict[int, tuple[dict[str, npt.NDArray[Any]], npt.NDArray[np.int64]]] = {}
     for table in TABLE_COLUMNS:
-        source = chosen.get(table)
-        if source is None:
+        if table not in chosen:
             tables[table] = empty_table_ns(table)
             continue
+        source = chosen[table]
         if id(source) not in decoded:
             decoded[id(source)] = _decode(source, provenance, bulk)
         fields, t_ns = decoded[id(source)]
@@ -1004,15 +1004,18 @@ def _decode(
     ch: _Channel, provenance: Provenance, bulk: bool
 ) -> tuple[dict[str, npt.NDArray[Any]], npt.NDArray[np.int64]]:
     """Field columns and sample times (header stamp, px4 timestamp, else log time) of a channel."""
+    fields: dict[str, npt.NDArray[Any]]
     if ch.bulk is not None and ch.bulk.n:
-        fields: dict[str, npt.NDArray[Any]] | None = ch.bulk.columns()
+        fields = ch.bulk.columns()
         log_ns = ch.bulk.log_ns[: ch.bulk.n]
     else:
         log_ns = np.concatenate(ch.log_parts) if ch.log_parts else np.zeros(0, np.int64)
-        fields = _decode_bulk(ch) if bulk and ch.count else None
-        if fields is None:
+        in_bulk = _decode_bulk(ch) if bulk and ch.count else None
+        if in_bulk is None:
             fields, ok = _decode_each(ch, provenance)
             log_ns = log_ns[ok]
+        else:
+            fields = in_bulk
     if len(log_ns) == 0:
         return fields, log_ns
     t_ns = sample_times_ns(fields)

@@ -216,9 +216,7 @@ class DragFit:
     residual: Array  # (T, 2) Δ_xy minus the fit [N]
 
 
-def fit_own_drag(
-    force_xy: Array, velocity_xy: Array, outlier_n: float = GUST_EDGE_N
-) -> DragFit:
+def fit_own_drag(force_xy: Array, velocity_xy: Array, outlier_n: float = GUST_EDGE_N) -> DragFit:
     """Robust per-axis fit of the vehicle's own quadratic drag (gust samples are the outliers).
 
     force_xy, velocity_xy: (T, 2) body axes [N], [m/s]. Each round refits without the samples

@@ -2,19 +2,19 @@
 
 Statistics: per-rotor RMSE and max |Δw| [rad/s] over the ticks with a logged command.
 Divergence: the first tick k* where any |Δw| exceeds the threshold (default 1e-3 rad/s).
-Attribution ("which input changed there"): each input group g (state, imu, esc, noise, and
-the reference when it was logged, or the setpoints when the reference is regenerated from them by
-the reference model; with a logged reference setpoints do not act) is a hypothesis "the log's g differs from what
-the flight code saw, from tick k* on". The replay is linearised in g around the log by finite
-differences on a short slice of ticks (warm-up first, so INDI's filters have forgotten the slice
-start), for two shapes of the change: one sample (an impulse at k*) and a step from k*. The
-unclipped input residual Δu over ``WINDOW_TICKS`` ticks from k* is fitted by least squares for
-each hypothesis; the score is the share of |Δu|² it explains. INDI's filters give each group its
-own time signature (gyro → derivative, accelerometer/ESC → value, state → that tick only), so a
-one-group change is identified by its fit. Groups that fit equally well (within ``FIT_TIE``)
-are told apart by how unusual the needed change is: the norm of δ in units of the group's
-typical tick-to-tick change (robust std). A divergence no hypothesis explains to at least
-``MIN_EXPLAINED`` (e.g. a parameter or model mismatch) is reported with ``input_group=None``.
+Attribution ("which input changed there"): each input group g (state, imu, esc, noise, and the
+reference when it was logged, or the setpoints when the reference is regenerated from them by the
+reference model; with a logged reference setpoints do not act) is a hypothesis "the log's g differs
+from what the flight code saw, from tick k* on". The replay is linearised in g around the log by
+finite differences on a short slice of ticks (warm-up first, so INDI's filters have forgotten the
+slice start), for two shapes of the change: one sample (an impulse at k*) and a step from k*. The
+unclipped input residual Δu over ``WINDOW_TICKS`` ticks from k* is fitted by least squares for each
+hypothesis; the score is the share of |Δu|² it explains. INDI's filters give each group its own
+time signature (gyro → derivative, accelerometer/ESC → value, state → that tick only), so a
+one-group change is identified by its fit. Groups that fit equally well (within ``FIT_TIE``) are
+told apart by how unusual the needed change is: the norm of δ in units of the group's typical
+tick-to-tick change (robust std). A divergence no hypothesis explains to at least ``MIN_EXPLAINED``
+(e.g. a parameter or model mismatch) is reported with ``input_group=None``.
 """
 
 from __future__ import annotations

@@ -28,6 +28,13 @@ import fahex_analysis
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import CONDITIONS, CONTROLLERS, EXPERIMENTS
 from fahex_analysis.report import figures as figs
+from fahex_analysis.report.comparisons import (
+    COMPARISON_FILE,
+    ComparisonTable,
+    build_comparison_table,
+    render_comparison_html,
+    render_comparison_tex,
+)
 from fahex_analysis.report.definitions import (
     METRIC_DEFINITIONS,
     METRICS_COLUMNS,
@@ -85,7 +92,7 @@ class ReportPaths:
     report_tex: Path
     index_html: Path
     report_pdf: Path | None
-    tables: tuple[Path, ...]
+    tables: tuple[Path, ...]  # the paper's tables, then comparisons.tex when written
     figures: tuple[Path, ...]  # .pdf and .png, in figure order
     warnings: tuple[str, ...]
 
@@ -342,8 +349,13 @@ def render_report_tex(
     figures_out: Sequence[_FigureOut],
     provenance: Mapping[str, Any],
     options: ReportOptions,
+    comparisons: ComparisonTable | None = None,
 ) -> str:
-    """report.tex: a standalone article inputting tables/*.tex and including figures/*.pdf."""
+    """report.tex: a standalone article inputting tables/*.tex and including figures/*.pdf.
+
+    ``comparisons``: when given, a section "GEO vs INDI: run-level differences" inputs
+    ``tables/comparisons.tex``.
+    """
     return (
         tex_environment()
         .get_template("report.tex.j2")
@@ -355,6 +367,7 @@ def render_report_tex(
             representative_rule=REPRESENTATIVE_RUN_RULE,
             spread_note=spread_note(options.tables),
             tables=[f"tables/{t.spec.name}.tex" for t in tables],
+            comparisons=None if comparisons is None else f"tables/{COMPARISON_FILE}",
             figures=[
                 {
                     "path": f"figures/{f.stem}.pdf",
@@ -375,8 +388,12 @@ def render_index_html(
     figures_out: Sequence[_FigureOut],
     provenance: Mapping[str, Any],
     options: ReportOptions,
+    comparisons: ComparisonTable | None = None,
 ) -> str:
-    """index.html: the tables as HTML and the PNG figures (every string escaped)."""
+    """index.html: the tables (and the GEO vs INDI comparison) as HTML, the PNG figures.
+
+    Every string is escaped.
+    """
     return (
         html_environment()
         .get_template("index.html.j2")
@@ -387,6 +404,9 @@ def render_index_html(
             statistic_definitions=STATISTIC_DEFINITIONS,
             representative_rule=REPRESENTATIVE_RUN_RULE,
             tables=[Markup(render_table_html(t, options.tables)) for t in tables],
+            comparisons=None
+            if comparisons is None
+            else Markup(render_comparison_html(comparisons)),
             figures=[{"png": f"figures/{f.stem}.png", "caption": f.caption} for f in figures_out],
             provenance=provenance_lines(provenance),
         )
@@ -491,13 +511,16 @@ def write_report(
     provenance: Mapping[str, Any] | None = None,
     metrics_json_extra: Mapping[str, Any] | None = None,
     options: ReportOptions | None = None,
+    comparisons_df: pd.DataFrame | None = None,
 ) -> ReportPaths:
     """Write the whole report folder atomically; return where everything is.
 
     ``metrics_df``: the metrics.csv columns; ``run_series_by_case``: (experiment, controller,
     condition) → the representative run's series; ``windows_by_case``: → [(label, t0_s, t1_s)]
     (shading and metrics.json); ``extra_figures``: file stem → figure (+ caption);
-    ``provenance``: JSON-able dict (tool/log hashes …) recorded in metrics.json and the report.
+    ``provenance``: JSON-able dict (tool/log hashes …) recorded in metrics.json and the report;
+    ``comparisons_df``: ``CampaignMetrics.compare()`` columns → ``tables/comparisons.tex``, its
+    own section in report.tex and a table in index.html (nothing when it has no e_lon/e_pos rows).
     """
     opts = options or ReportOptions()
     target = Path(out_dir).absolute()
@@ -505,6 +528,10 @@ def write_report(
     windows = dict(windows_by_case or {})
     prov = dict(provenance or {})
     check_metrics_frame(metrics_df)
+    # Built before the folder is touched, so a bad comparison frame fails with nothing written.
+    comparisons = (
+        None if comparisons_df is None else build_comparison_table(comparisons_df, opts.tables)
+    )
     _check_target(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
@@ -525,15 +552,22 @@ def write_report(
             p = staging / "tables" / f"{t.spec.name}.tex"
             p.write_text(render_table_tex(t, opts.tables), encoding="utf-8")
             table_paths.append(p)
+        if comparisons is not None:
+            p = staging / "tables" / COMPARISON_FILE
+            p.write_text(render_comparison_tex(comparisons, opts.tables), encoding="utf-8")
+            table_paths.append(p)
 
         (staging / "figures").mkdir()
         figures_out = _write_figures(
             staging / "figures", series, windows, dict(extra_figures or {}), opts
         )
         (staging / "report.tex").write_text(
-            render_report_tex(tables, figures_out, prov, opts), encoding="utf-8"
+            render_report_tex(tables, figures_out, prov, opts, comparisons), encoding="utf-8"
         )
-        write_index_html(staging / "index.html", render_index_html(tables, figures_out, prov, opts))
+        write_index_html(
+            staging / "index.html",
+            render_index_html(tables, figures_out, prov, opts, comparisons),
+        )
         pdf: Path | None = None
         if opts.build_pdf:
             pdf, pdf_warnings = build_pdf(

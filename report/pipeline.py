@@ -245,6 +245,7 @@ def build_report(
             },
         },
         options=options,
+        comparisons_df=comparisons,
     )
     warnings.extend(paths.warnings)
     return ReportBuild(paths, metrics_df, campaign, log_hashes, warnings)
@@ -292,6 +293,8 @@ def _replay_figures(
                 figure_disturbance(wrench.to_pandas(), loads, title=rep.run.stem),
                 f"Disturbance wrench estimated by replay (INDI's filtered measurements, c_f "
                 f"calibrated at hover) on {rep.run.stem}, against the known load "
-                "(4.905 N, 0.638 N·m); shaded: loaded window.",
+                "(4.905 N, 0.638 N·m); shaded: loaded window. The offset before the load is "
+                "what the nominal model misses at hover (CoM offset, c_τ), so the load is the "
+                "step, not the level.",
             )
     return figures

@@ -139,6 +139,45 @@ def test_tlog_writer_reader_round_trip(tmp_path: Path) -> None:
     assert prov.message_counts["HIGHRES_IMU"] == 1000
 
 
+def test_tlog_writer_frames_are_pymavlinks_own(tmp_path: Path) -> None:
+    """pymavlink parses every bulk-packed frame (CRC ok) and packs it back to the same bytes."""
+    path = tmp_path / "fc.tlog"
+    tables = _tables(5)
+    write_run_tlog(
+        path, tables, start_ns=START_NS, fc_offset_s=3.25, fc_drift_ppm=40.0, timesync_rate_hz=5.0
+    )
+    data = path.read_bytes()
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = False
+    pos = 0
+    counts: dict[str, int] = {}
+    stamps: list[int] = []
+    while pos < len(data):
+        stamps.append(int.from_bytes(data[pos : pos + 8], "big"))
+        length = data[pos + 9]
+        frame = data[pos + 8 : pos + 8 + 10 + length + 2]
+        msgs = parser.parse_buffer(frame)
+        assert msgs is not None and len(msgs) == 1, f"frame at byte {pos}"
+        msg = msgs[0]
+        assert msg.get_type() != "BAD_DATA"
+        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+        sender = mavlink2.MAVLink(
+            None, srcSystem=msg.get_srcSystem(), srcComponent=msg.get_srcComponent()
+        )
+        sender.seq = msg.get_seq()
+        assert msg.pack(sender) == frame, f"{msg.get_type()} at byte {pos}"
+        pos += 8 + len(frame)
+    assert pos == len(data)
+    assert counts == {
+        "HIGHRES_IMU": 1000,
+        "ATT_POS_MOCAP": 500,
+        "ESC_TELEMETRY_1_TO_4": 200,
+        "ESC_TELEMETRY_5_TO_8": 200,
+        "TIMESYNC": 20,  # 10 pairs: 5 Hz over the 2 s span
+    }
+    assert stamps == sorted(stamps)  # arrival order on the companion clock
+
+
 def test_scaled_imu_units_and_attitude_euler(tmp_path: Path) -> None:
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     path = tmp_path / "old.tlog"

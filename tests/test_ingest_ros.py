@@ -590,36 +590,41 @@ def test_corrupt_chunk_count_exact_without_summary(
     tmp_path: Path, tables: dict[str, pd.DataFrame]
 ) -> None:
     """Scanning (no footer), a chunk failing its CRC is counted from the indexes after it."""
+    from io import BytesIO
+
+    from mcap.data_stream import ReadDataStream
     from mcap.reader import make_reader
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
 
     path = _write(tmp_path / "c.mcap", tables, compression="none", chunk_size=128 * 1024)
+    data = bytearray(path.read_bytes())
     with open(path, "rb") as fh:
         summary = make_reader(fh).get_summary()
     assert summary is not None
     second, fourth = summary.chunk_indexes[1], summary.chunk_indexes[3]
-    with open(path, "rb") as fh:
-        r = make_reader(fh)
-        in_second = sum(
-            1
-            for _s, _c, m in r.iter_messages(log_time_order=False)
-            if second.message_start_time <= m.log_time <= second.message_end_time
-        )
-    data = bytearray(path.read_bytes())
+    chunk_bytes = bytes(
+        data[second.chunk_start_offset : second.chunk_start_offset + second.chunk_length]
+    )
+    chunk = Chunk.read(ReadDataStream(BytesIO(chunk_bytes[9:])))  # after opcode and length
+    in_second = sum(isinstance(r, Message) for r in breakup_chunk(chunk))
     data[second.chunk_start_offset + second.chunk_length - 100] ^= 0xFF
     # Cut after the fourth chunk's message indexes: no summary, no footer.
     cut = fourth.chunk_start_offset + fourth.chunk_length + fourth.message_index_length
     path.write_bytes(bytes(data[:cut]))
     prov = Provenance()
     read_ros_log(path, TopicMap(), prov, required=())
-    lost = prov.repairs["mcap.lost_messages"]
-    assert lost >= in_second - 2 and lost > 100  # chunk boundaries may share a stamp
-    assert any(f"{lost} messages lost" in w for w in prov.warnings), prov.warnings
-    assert (
-        sum(prov.message_counts.values()) + lost
-        == sum(len(c.message_index_offsets) and 0 for c in summary.chunk_indexes[:0])
-        + sum(prov.message_counts.values())
-        + lost
-    )
+    assert any("no MCAP footer" in w for w in prov.warnings)
+    assert prov.repairs["mcap.lost_messages"] == in_second > 100
+    assert any(f"{in_second} messages lost" in w for w in prov.warnings), prov.warnings
+    # Its first message index damaged too (records length not a multiple of 16): unknown.
+    records_len_at = second.chunk_start_offset + second.chunk_length + 11
+    data[records_len_at] ^= 0x01
+    path.write_bytes(bytes(data[:cut]))
+    prov = Provenance()
+    read_ros_log(path, TopicMap(), prov, required=())
+    assert any("an unknown number of messages lost" in w for w in prov.warnings), prov.warnings
+    assert "mcap.lost_messages" not in prov.repairs
 
 
 def test_peak_memory_under_three_times_file_size(tmp_path: Path) -> None:

@@ -300,3 +300,17 @@ def test_default_topics_cover_every_writer_table() -> None:
         "sim_state",
         "sim_wrench",
     }
+
+
+def test_fields_used_cover_converters() -> None:
+    """Readers keep only FIELDS_USED: every entry is a converter; prefixes match whole names."""
+    from fahex_analysis.logformat.tables import CONVERTERS, FIELDS_USED, uses_field
+
+    assert set(FIELDS_USED) <= set(CONVERTERS)
+    # Converters without an entry read every field (strings of controller state and events).
+    assert {t for t, _ in set(CONVERTERS) - set(FIELDS_USED)} == {"controller", "events"}
+    assert uses_field(("pose",), "pose.position.x") and uses_field(("q",), "q")
+    assert uses_field(("esc[0].esc_rpm",), "esc[0].esc_rpm")
+    assert not uses_field(("pose.pose",), "pose.covariance")
+    assert not uses_field(("timestamp",), "timestamp_sample")
+    assert not uses_field(("esc",), "esc_count") and uses_field(("esc",), "esc[3].esc_rpm")

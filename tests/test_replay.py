@@ -363,16 +363,15 @@ def test_foreign_logs_fail_with_one_clear_line(tmp_path: Path) -> None:
     if not REALLOGS.is_dir():
         pytest.skip(f"{REALLOGS} is absent")
     cases = {
-        "dkla-copter33-pixhawk-log171.bin": "no controller table and no 'esc', 'setpoint' tables",
-        "pyulog-cubeorange-vtol-small.ulg": "no controller table and no 'esc', 'setpoint' tables",
+        "dkla-copter33-pixhawk-log171.bin": "imu, rc_out, state",
+        "pyulog-cubeorange-vtol-small.ulg": "imu, state",
     }
-    for name, expected in cases.items():
+    for name, present in cases.items():
         log = load_flightlog(REALLOGS / name, required=(), cache_dir=tmp_path)
         with pytest.raises(NotReplayableError) as info:
             replay(log)
         message = str(info.value)
         assert isinstance(info.value, FahexError) and "\n" not in message
-        assert expected in message and message.endswith("tables present: imu, state") or (
-            expected in message and "rc_out" in message
-        )
-        assert "cannot replay" in message and name in message
+        assert message.startswith(f"{REALLOGS / name}: no controller table and no 'esc', ")
+        assert "'setpoint' tables: cannot replay" in message
+        assert message.endswith(f"tables present: {present}")

@@ -115,7 +115,8 @@ def test_metrics_json_has_definitions_counts_windows_provenance(tmp_path: Path) 
         if (m["controller"], m["condition"], m["metric"], m["statistic"]) == key
     )
     assert rec["value"] is None  # NaN -> null, never an invalid JSON token
-    assert rec["definition"] == "metrics.md#position-error-norm"
+    # Ids come from the metrics stage and point at real headings of the spec.
+    assert rec["definition"] == "metrics.md#signals"
     assert doc["definitions"]["metrics"]["e_lon"]["unit"] == "deg"
     assert doc["provenance"]["sources"][0]["path"] == f"/logs/{NASTY}.mcap"
     assert len(doc["metrics"]) == len(golden.golden_metrics_frame())
