@@ -180,6 +180,14 @@ def _body(args: argparse.Namespace) -> int:
 
     print(f"{result.label}: {len(result.t)} ticks, flown {result.flown or 'unknown'}")
     for r in reports:
+        if result.flown is not None and r.controller != result.flown:
+            # The other controller is a counterfactual: differing from the log is the point.
+            rms = float(np.sqrt(np.mean(np.square(r.rmse_rad_s))))
+            print(
+                f"  {r.controller} (counterfactual): differs from the flown commands by "
+                f"{rms:.3g} rad/s RMS, {max(r.max_rad_s):.3g} rad/s at most"
+            )
+            continue
         div = r.divergence
         where = (
             "no divergence"

@@ -212,9 +212,13 @@ def _tlog_bytes(batches: list[_Batch]) -> bytes:
     component = np.array([co for _, co in _SENDERS], np.uint8)[sender]
     frame[:, 8] = _MAGIC_V2
     frame[:, 9] = plen
-    # Sequence byte 0 in every frame: the pymavlink writer this replaces packed with pack(),
-    # which does not advance MAVLink.seq (send() does); kept so existing tlogs stay identical.
-    frame[:, 12] = 0
+    # Sequence byte: a running count per sender (system, component), as a link carries it, so
+    # readers that check for dropped packets see none.
+    seq = np.zeros(n, dtype=np.int64)
+    for s in np.unique(sender):
+        rows_s = np.flatnonzero(sender == s)
+        seq[rows_s] = np.arange(len(rows_s)) % 256
+    frame[:, 12] = seq
     frame[:, 13] = system
     frame[:, 14] = component
     frame[:, 15:18] = msgid.astype("<u4").view(np.uint8).reshape(n, 4)[:, :3]
