@@ -52,6 +52,12 @@ def main(argv: list[str] | None = None) -> int:
             f"{kind}: {len(result.t)} ticks, replay (incl. as-of inputs) {best * 1e3:.1f} ms, "
             f"tick-by-tick {stepwise:.2f} s, ratio {stepwise / best:.0f}x"
         )
+    both = float("inf")
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        replay(log, "both")
+        both = min(both, time.perf_counter() - t0)
+    print(f"both controllers in one replay: {both * 1e3:.1f} ms (target < 100 ms)")
     return 0
 
 

@@ -98,6 +98,23 @@ def _group(frame: pd.DataFrame, columns: tuple[str, ...]) -> GroupSamples:
     return GroupSamples(t, values, columns)
 
 
+def _regular_esc(frame: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """(t, speeds (N, 6)) when the long table is every rotor 1..6 once per stamp, in time order
+    (what the lab's message and the simulator give) — a reshape instead of a pivot; else None."""
+    n = len(frame)
+    if n == 0 or n % N_ROTORS:
+        return None
+    rotor = frame["rotor"].to_numpy()
+    t = frame["t"].to_numpy(dtype=np.float64).reshape(-1, N_ROTORS)
+    speed = frame["speed"].to_numpy(dtype=np.float64).reshape(-1, N_ROTORS)
+    expected = np.arange(1, N_ROTORS + 1)
+    if not (rotor.reshape(-1, N_ROTORS) == expected).all():
+        return None
+    if not ((t == t[:, :1]).all() and (np.diff(t[:, 0]) > 0).all()):
+        return None
+    return t[:, 0].copy(), speed
+
+
 def esc_wide(flightlog: FlightLog) -> GroupSamples:
     """ESC telemetry pivoted to rotor speeds [rad/s] per stamp, (N, 6); gaps held per rotor."""
     frame = _require(flightlog, "esc", ("rotor", "speed"))
@@ -107,10 +124,13 @@ def esc_wide(flightlog: FlightLog) -> GroupSamples:
         raise MissingSignalError(
             log_label(flightlog), f"esc rotor {absent[0]}", [f"rotor {r}" for r in sorted(rotors)]
         )
+    cols = tuple(f"speed_{r}" for r in range(1, N_ROTORS + 1))
+    regular = _regular_esc(frame)
+    if regular is not None:
+        return GroupSamples(regular[0], regular[1], cols)
     wide = frame.pivot_table(index="t", columns="rotor", values="speed", aggfunc="last")
     # A stamp that lacks some rotor means that rotor's latest sample is still the one in use.
     wide = wide.reindex(columns=range(1, N_ROTORS + 1)).sort_index().ffill().bfill()
-    cols = tuple(f"speed_{r}" for r in range(1, N_ROTORS + 1))
     return GroupSamples(
         wide.index.to_numpy(dtype=np.float64), wide.to_numpy(dtype=np.float64), cols
     )

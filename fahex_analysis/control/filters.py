@@ -49,8 +49,8 @@ class DiscreteFilter:
 
     def step(self, x_prev: Array, m: Array) -> Array:
         """x_k = A_d x_{k−1} + B_d m_k; x (..., 2), m (...) → new x (..., 2)."""
-        # Product-and-sum, not matmul: identical bits whatever the batch size (see law.matvec).
-        return (self.ad * x_prev[..., None, :]).sum(axis=-1) + m[..., None] * self.bd
+        # einsum, not matmul: identical bits whatever the batch size (see law.matvec).
+        return np.einsum("ij,...j->...i", self.ad, x_prev) + m[..., None] * self.bd
 
     def transfer_functions(self) -> tuple[Array, Array, Array]:
         """(b_value, b_derivative, a): m → y and m → ẏ as polynomials in z⁻¹ (for lfilter)."""

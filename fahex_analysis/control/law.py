@@ -70,10 +70,12 @@ class ModelArrays:
 def matvec(m: Array, x: Array) -> Array:
     """m @ x over the last axes, broadcasting; (..., r, c) × (..., c) → (..., r).
 
-    An explicit product-and-sum rather than ``np.matmul``: BLAS picks kernels by batch size, so
-    matmul's last bits would depend on how many runs share a simulator batch or a replay.
+    ``np.einsum`` rather than ``np.matmul``: BLAS picks kernels by batch size, so matmul's last
+    bits would depend on how many runs share a simulator batch (tests/test_sim.py checks that a
+    run does not depend on its batch); einsum's loop is the same for every row, and over a whole
+    log it is ~6× faster than a broadcast product-and-sum.
     """
-    return (m * x[..., None, :]).sum(axis=-1)
+    return np.einsum("...ij,...j->...i", m, x)
 
 
 def attitude_error(q: Array, q_ref: Array) -> Array:
