@@ -22,6 +22,8 @@ from fahex_analysis.metrics.compare import COMPARE_COLUMNS
 from fahex_analysis.report.tables import (
     MISSING,
     TableOptions,
+    finite_count,
+    finite_float,
     format_number,
     html_environment,
     tex_environment,
@@ -179,19 +181,6 @@ def check_compare_frame(compare_df: pd.DataFrame) -> None:
         )
 
 
-def _finite(value: object) -> float | None:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
-def _count(value: object) -> int | None:
-    v = _finite(value)
-    return None if v is None else int(v)
-
-
 def _rank(value: str, known: Sequence[str]) -> tuple[int, str]:
     return (known.index(value), "") if value in known else (len(known), value)
 
@@ -231,19 +220,19 @@ def build_comparison_table(
     previous_case: tuple[str, str] | None = None
     for r in records:
         exp, cond, metric = str(r["experiment"]), str(r["condition"]), str(r["metric"])
-        n_geo, n_indi = _count(r["n_geo"]), _count(r["n_indi"])
+        n_geo, n_indi = finite_count(r["n_geo"]), finite_count(r["n_indi"])
         runs += [n for n in (n_geo, n_indi) if n is not None]
         groups.setdefault(exp, []).append(
             ComparisonRow(
                 exp,
                 cond,
                 metric,
-                _finite(r["geo"]),
-                _finite(r["indi"]),
-                _finite(r["diff"]),
-                _finite(r["ci_low"]),
-                _finite(r["ci_high"]),
-                _finite(r["p_value"]),
+                finite_float(r["geo"]),
+                finite_float(r["indi"]),
+                finite_float(r["diff"]),
+                finite_float(r["ci_low"]),
+                finite_float(r["ci_high"]),
+                finite_float(r["p_value"]),
                 n_geo,
                 n_indi,
                 _decimals(metric, opts),

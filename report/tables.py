@@ -416,13 +416,14 @@ class _Lookup:
         for row in metrics_df.itertuples(index=False):
             key = tuple(str(getattr(row, c)) for c in KEY_COLUMNS)
             self.experiments.add(key[0])
-            self._cells[key] = (_finite(row.value), _count(row.n_runs))
+            self._cells[key] = (finite_float(row.value), finite_count(row.n_runs))
 
     def get(self, *key: str) -> tuple[float | None, int | None]:
         return self._cells.get(key, (None, None))
 
 
-def _finite(value: object) -> float | None:
+def finite_float(value: object) -> float | None:
+    """``value`` as a finite float, or None (NaN, inf, None, not a number)."""
     try:
         v = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
@@ -430,8 +431,9 @@ def _finite(value: object) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _count(value: object) -> int | None:
-    v = _finite(value)
+def finite_count(value: object) -> int | None:
+    """``value`` as an int count, or None when it is not a finite number."""
+    v = finite_float(value)
     return None if v is None else int(v)
 
 
