@@ -17,7 +17,7 @@ from typing import Any
 import pandas as pd
 
 import fahex_analysis
-from fahex_analysis.errors import ConfigError
+from fahex_analysis.errors import ConfigError, FahexError
 from fahex_analysis.flightlog import FlightLog, RunId
 from fahex_analysis.ingest.load import load_flightlog
 from fahex_analysis.metrics import CampaignMetrics, RunMetrics, run_metrics
@@ -152,8 +152,23 @@ def analyse_log(
     return analyse_flightlog(log, hashes, paths, residuals=residuals)
 
 
-def _analyse_star(args: tuple[tuple[Path, ...], Path | None, bool, bool]) -> LogAnalysis:
-    return analyse_log(*args)
+@dataclass(frozen=True)
+class LogFailure:
+    """A run that could not be analysed (a broken log, a too-short window …): why, in one line."""
+
+    paths: tuple[Path, ...]
+    message: str
+
+
+def _analyse_star(
+    args: tuple[tuple[Path, ...], Path | None, bool, bool],
+) -> LogAnalysis | LogFailure:
+    # A user's bad log is reported and skipped, not a crash of the whole report; bugs (any
+    # other exception) still propagate with their traceback.
+    try:
+        return analyse_log(*args)
+    except FahexError as exc:
+        return LogFailure(args[0], str(exc))
 
 
 def analyse_logs(
@@ -163,31 +178,41 @@ def analyse_logs(
     cache_dir: Path | None = None,
     use_cache: bool = True,
     residuals: bool = False,
-    on_done: Callable[[LogAnalysis], None] | None = None,
-) -> list[LogAnalysis]:
-    """Analyse every run of ``paths`` (grouped by stem), in parallel when ``jobs`` > 1."""
+    on_done: Callable[[LogAnalysis | LogFailure], None] | None = None,
+) -> tuple[list[LogAnalysis], list[LogFailure]]:
+    """Analyse every run of ``paths`` (grouped by stem), in parallel when ``jobs`` > 1.
+
+    Returns the analyses and the runs that failed (FahexError: broken log, missing signal, empty
+    window), so one bad file does not cost the report of the others.
+    """
     groups = group_run_files(paths)
     if not groups:
         raise ConfigError("no logs given")
     work = [(g, cache_dir, use_cache, residuals) for g in groups]
     results: list[LogAnalysis] = []
+    failures: list[LogFailure] = []
+
+    def take(result: LogAnalysis | LogFailure) -> None:
+        if isinstance(result, LogFailure):
+            failures.append(result)
+        else:
+            results.append(result)
+        if on_done is not None:
+            on_done(result)
+
     if jobs <= 1:
         for item in work:
-            results.append(_analyse_star(item))
-            if on_done is not None:
-                on_done(results[-1])
+            take(_analyse_star(item))
     else:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             for result in pool.map(_analyse_star, work):
-                results.append(result)
-                if on_done is not None:
-                    on_done(result)
+                take(result)
     seen: dict[RunId, str] = {}
     for r in results:
         if r.run in seen:
             raise ConfigError(f"run {r.run.stem} given twice ({seen[r.run]} and {r.log_hashes})")
         seen[r.run] = str(r.log_hashes)
-    return results
+    return results, failures
 
 
 def build_report(

@@ -185,6 +185,23 @@ def test_check_refuses_other_logs_unless_matched_by_name(
     assert report_main([*logs, "--check", str(expected), "--match-logs-by", "name", *cache]) == 0
 
 
+def test_report_skips_a_broken_log_and_reports_the_rest(
+    flown: list[tuple[SimResult, Path]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    good = flown[1][1]
+    bad = tmp_path / "exp2_geo_nominal_run07.mcap"
+    bad.write_bytes(good.read_bytes()[:300])  # the recorder died at once: nothing to recover
+    out = tmp_path / "report"
+    args = [str(good), str(bad), "--cache-dir", str(tmp_path / "c"), "--quiet", "--no-pdf"]
+    capsys.readouterr()
+    assert report_main([*args, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "skipped" in err and "exp2_geo_nominal_run07.mcap" in err
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["provenance"]["skipped_runs"][0]["files"] == [str(bad)]
+    assert report_main([*args, "--no-report", "--strict"]) == 2
+
+
 def test_report_cli_one_line_error_for_a_non_log(tmp_path: Path) -> None:
     bad = tmp_path / "exp1_geo_nominal_run01.mcap"
     bad.write_text("not a log at all\n")

@@ -206,13 +206,38 @@ def _body(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of fahex-replay."""
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("log", type=Path, help="log file (MCAP, bag, …)")
-    parser.add_argument("--controller", choices=("geo", "indi", "both"), default="both")
-    parser.add_argument("--cf-scale", type=float, default=None, help="model c_f scale")
-    parser.add_argument("--rate", type=float, default=None, help="controller rate [Hz]")
-    parser.add_argument("--no-injected-noise", action="store_true")
+    parser.add_argument("log", type=Path, help="log file (MCAP, ROS bag, tlog, …) of one run")
+    parser.add_argument(
+        "--controller",
+        choices=("geo", "indi", "both"),
+        default="both",
+        help="controller(s) to recompute (default both: the flown one and its counterfactual)",
+    )
+    parser.add_argument(
+        "--cf-scale",
+        type=float,
+        default=None,
+        help="scale of c_f in the controllers' model (default: the run's, from metadata/name)",
+    )
+    parser.add_argument(
+        "--rate",
+        type=float,
+        default=None,
+        help="controller rate [Hz]; inputs resampled, reference regenerated (default: logged)",
+    )
+    parser.add_argument(
+        "--no-injected-noise",
+        action="store_true",
+        help="recompute without the feedback noise logged in experiment 5",
+    )
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--mcap", type=Path, default=None, help="MCAP of recomputed signals")
+    parser.add_argument(
+        "--mcap",
+        type=Path,
+        default=None,
+        help="also write the recomputed controller signals as MCAP (OUT-<controller>.mcap "
+        "with --controller both), to open beside the original in Foxglove/PlotJuggler",
+    )
     parser.add_argument("--plot", action="store_true", help="write residual.png")
     parser.add_argument(
         "--allow-missing", action="store_true", help="ingest foreign logs lacking tables"

@@ -7,7 +7,11 @@ Examples::
     fahex-report logs --write-expected data/expected/ci.json --no-report
     fahex-report logs --check data/expected/ci.json       # exit 1 and a diff table on drift
 
-Exit codes: 0 success, 1 the check found numbers outside tolerance, 2 bad input or options.
+A run that cannot be analysed (broken log, missing signal, empty window) is skipped with a
+one-line message and listed in metrics.json; ``--strict`` makes that fatal.
+
+Exit codes: 0 success, 1 the check found numbers outside tolerance, 2 bad input or options
+(or every run failed, or any with --strict).
 """
 
 from __future__ import annotations
@@ -20,11 +24,17 @@ from pathlib import Path
 
 import fahex_analysis
 from fahex_analysis.cli.common import run_command
-from fahex_analysis.errors import ConfigError
+from fahex_analysis.errors import CheckError, ConfigError
 from fahex_analysis.progress import Progress
 from fahex_analysis.report.expected import check_expected, format_diff_table, write_expected
 from fahex_analysis.report.outputs import ReportOptions
-from fahex_analysis.report.pipeline import LOG_SUFFIXES, LogAnalysis, analyse_logs, build_report
+from fahex_analysis.report.pipeline import (
+    LOG_SUFFIXES,
+    LogAnalysis,
+    LogFailure,
+    analyse_logs,
+    build_report,
+)
 
 PROG = "fahex-report"
 
@@ -43,7 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
     add("--out", type=Path, default=Path("report"), help="report folder (default ./report)")
     add("--jobs", type=int, default=1, help="worker processes for the per-log work (default 1)")
     add("--no-cache", action="store_true", help="re-ingest every log, ignore the Parquet cache")
-    add("--cache-dir", type=Path, default=None, help="ingest cache (default ~/.cache/fahex)")
+    add(
+        "--cache-dir",
+        type=Path,
+        default=None,
+        help="ingest cache (default $XDG_CACHE_HOME/fahex-analysis/ingest or ~/.cache/…)",
+    )
     add(
         "--residuals",
         action="store_true",
@@ -61,6 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="content",
         help="--check refuses other logs than recorded, compared by content hash (default) or "
         "by file name (CI re-flying a seeded campaign, where last bits may differ per CPU)",
+    )
+    add(
+        "--strict",
+        action="store_true",
+        help="fail (exit 2) when any run cannot be analysed, instead of skipping it with a message",
     )
     add("--quiet", action="store_true", help="no progress bar")
     add("--debug", action="store_true", help="show tracebacks of errors")
@@ -90,10 +110,10 @@ def _body(args: argparse.Namespace) -> int:
     logs = expand_logs(args.logs)
     progress = Progress(len(logs), f"{PROG}: analysing", enabled=not args.quiet)
 
-    def done(_: LogAnalysis) -> None:
+    def done(_: LogAnalysis | LogFailure) -> None:
         progress.advance(1)
 
-    analyses = analyse_logs(
+    analyses, failures = analyse_logs(
         logs,
         jobs=args.jobs,
         cache_dir=args.cache_dir,
@@ -101,10 +121,21 @@ def _body(args: argparse.Namespace) -> int:
         residuals=args.residuals,
         on_done=done,
     )
+    for failure in failures:
+        print(f"{PROG}: skipped: {failure.message}", file=sys.stderr)
+    if failures and (args.strict or not analyses):
+        what = "all logs failed" if not analyses else "--strict"
+        raise CheckError(f"{len(failures)} of {len(failures) + len(analyses)} runs failed ({what})")
     options = ReportOptions(build_pdf=not args.no_pdf)
     out = None if args.no_report else args.out
+    skipped = [{"files": [str(p) for p in f.paths], "problem": f.message} for f in failures]
     build = build_report(
-        analyses, out, options=options, cache_dir=args.cache_dir, use_cache=not args.no_cache
+        analyses,
+        out,
+        options=options,
+        cache_dir=args.cache_dir,
+        use_cache=not args.no_cache,
+        extra_provenance={"skipped_runs": skipped} if skipped else None,
     )
     for warning in build.warnings[:20]:
         print(f"{PROG}: warning: {warning}", file=sys.stderr)
@@ -138,7 +169,8 @@ def _body(args: argparse.Namespace) -> int:
     where = f", report in {build.paths.root}" if build.paths is not None else ""
     print(
         f"{PROG}: {len(analyses)} runs in {n_cases} cases, {len(build.metrics_df)} numbers"
-        f"{where} ({time.monotonic() - start:.1f} s)"
+        + (f", {len(failures)} runs skipped" if failures else "")
+        + f"{where} ({time.monotonic() - start:.1f} s)"
     )
     return status
 
