@@ -135,7 +135,8 @@ class ErrorSignals:
 
     ``t`` [s]; ``dx, dy, dz, e_pos`` [m]; ``e_roll, e_pitch, e_yaw, e_lon`` [deg];
     ``roll, pitch, yaw`` [deg] are the measured (Vicon) ZYX angles, used for rise times and plots
-    (NaN only where the pose itself is invalid).
+    (NaN only where the pose itself is invalid); ``ref_roll, ref_pitch, ref_yaw`` [deg] those of
+    the as-of reference q_ref (NaN where there is none), for plots.
     """
 
     t: FloatArray
@@ -149,6 +150,9 @@ class ErrorSignals:
     roll: FloatArray
     pitch: FloatArray
     yaw: FloatArray
+    ref_roll: FloatArray
+    ref_pitch: FloatArray
+    ref_yaw: FloatArray
     dx: FloatArray = field(init=False)
     dy: FloatArray = field(init=False)
     dz: FloatArray = field(init=False)
@@ -175,8 +179,10 @@ class ErrorSignals:
         return arr
 
     def to_pandas(self) -> pd.DataFrame:
-        """One row per pose sample: t, valid, ex, ey, ez, the ``SIGNAL_NAMES``, roll, pitch, yaw."""
-        cols = ("t", "valid", "ex", "ey", "ez", *SIGNAL_NAMES, "roll", "pitch", "yaw")
+        """One row per pose sample: t, valid, ex, ey, ez, the ``SIGNAL_NAMES``, measured and
+        reference roll, pitch, yaw."""
+        angles = ("roll", "pitch", "yaw", "ref_roll", "ref_pitch", "ref_yaw")
+        cols = ("t", "valid", "ex", "ey", "ez", *SIGNAL_NAMES, *angles)
         return pd.DataFrame({c: getattr(self, c) for c in cols})
 
 
@@ -261,6 +267,8 @@ def error_signals(log: FlightLog) -> ErrorSignals:
         # The measured attitude needs no reference (rise times use it against the setpoint).
         meas_ok = finite_t & _finite_quat_mask(q)
         meas = np.where(meas_ok[:, None], euler_zyx_deg(q), np.nan)
+        ref_ok = has_ref & _finite_quat_mask(q_ref)
+        ref_angles = np.where(ref_ok[:, None], euler_zyx_deg(q_ref), np.nan)
 
     return ErrorSignals(
         t=t_pose.copy(),
@@ -274,4 +282,7 @@ def error_signals(log: FlightLog) -> ErrorSignals:
         roll=meas[:, 0].copy(),
         pitch=meas[:, 1].copy(),
         yaw=meas[:, 2].copy(),
+        ref_roll=ref_angles[:, 0].copy(),
+        ref_pitch=ref_angles[:, 1].copy(),
+        ref_yaw=ref_angles[:, 2].copy(),
     )

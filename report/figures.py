@@ -21,10 +21,10 @@ import numpy.typing as npt
 import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
-from scipy.spatial.transform import Rotation
 
-from fahex_analysis.errors import ConfigError, EmptyWindowError, MissingSignalError
+from fahex_analysis.errors import ConfigError, EmptyWindowError
 from fahex_analysis.flightlog import FlightLog, RunId
+from fahex_analysis.metrics.signals import ErrorSignals, error_signals
 
 if TYPE_CHECKING:
     from matplotlib.typing import RcKeyType
@@ -118,55 +118,35 @@ def _log_name(log: FlightLog) -> str:
     return log.run.stem if log.run is not None else "<flight log>"
 
 
-def _rpy_deg(rot: Rotation) -> FloatArray:
-    # Intrinsic ZYX gives (yaw, pitch, roll); the figures want roll, pitch, yaw.
-    ypr = np.asarray(rot.as_euler("ZYX", degrees=True), dtype=np.float64).reshape(-1, 3)
-    return np.ascontiguousarray(ypr[:, ::-1])
-
-
-def _rotation(frame: pd.DataFrame, w: str, x: str, y: str, z: str) -> Rotation:
-    return Rotation.from_quat(frame[[x, y, z, w]].to_numpy(dtype=np.float64))
-
-
 def run_series_from_flightlog(
-    log: FlightLog, *, t_start_s: float | None = None, t_end_s: float | None = None
+    log: FlightLog,
+    *,
+    t_start_s: float | None = None,
+    t_end_s: float | None = None,
+    signals: ErrorSignals | None = None,
 ) -> RunSeries:
-    """Build a RunSeries: Vicon pose with the controller reference as-of joined, ESC pivoted.
+    """Build a RunSeries from the metrics stage's error signals (one convention for numbers and
+    plots) and the ESC table pivoted per rotor.
 
     The reference is the latest controller tick at or before each pose sample (no interpolation
-    across a step); pose samples before the first tick are dropped. Errors follow metrics.md:
-    e_p = p_ref − p, attitude error = ZYX Euler angles of q_ref ⊗ q⁻¹, wrapped to (−180, 180].
+    across a step); samples without a valid reference (before the first tick) are dropped.
+    ``signals`` reuses an ``error_signals(log)`` already computed for the metrics.
     """
     name = _log_name(log)
-    available = [k for k, v in log.tables.items() if len(v)]
-    pose = log.pose.dropna(subset=["t", "x", "y", "z", "qw", "qx", "qy", "qz"])
-    if pose.empty:
-        raise MissingSignalError(name, "pose", available)
-    ref_cols = ["p_ref_x", "p_ref_y", "p_ref_z", "q_ref_w", "q_ref_x", "q_ref_y", "q_ref_z"]
-    ctrl = log.controller
-    if ctrl.empty or any(c not in ctrl.columns for c in ref_cols):
-        raise MissingSignalError(name, "controller", available)
-    ref = ctrl[["t", *ref_cols]].dropna().astype({"t": "float64"}).sort_values("t", kind="stable")
-    joined = pd.merge_asof(
-        pose.astype({"t": "float64"}).sort_values("t", kind="stable"),
-        ref,
-        on="t",
-        direction="backward",
-    ).dropna(subset=ref_cols)
+    sig = signals if signals is not None else error_signals(log)
+    keep = np.asarray(sig.valid, dtype=bool).copy()
     if t_start_s is not None:
-        joined = joined[joined["t"] >= t_start_s]
+        keep &= sig.t >= t_start_s
     if t_end_s is not None:
-        joined = joined[joined["t"] <= t_end_s]
-    if joined.empty:
+        keep &= sig.t <= t_end_s
+    if not keep.any():
         raise EmptyWindowError(
             f"{name}: no Vicon pose sample has a controller reference at or before it"
             + ("" if t_start_s is None and t_end_s is None else " inside the requested window")
         )
-    rot = _rotation(joined, "qw", "qx", "qy", "qz")
-    rot_ref = _rotation(joined, "q_ref_w", "q_ref_x", "q_ref_y", "q_ref_z")
-    e_p = joined[["p_ref_x", "p_ref_y", "p_ref_z"]].to_numpy(dtype=np.float64) - joined[
-        ["x", "y", "z"]
-    ].to_numpy(dtype=np.float64)
+
+    def cols(*names: str) -> FloatArray:
+        return np.ascontiguousarray(np.column_stack([getattr(sig, n)[keep] for n in names]))
 
     esc = log.esc.dropna(subset=["t", "rotor", "speed"])
     if t_start_s is not None:
@@ -183,11 +163,11 @@ def run_series_from_flightlog(
         speeds = wide.to_numpy(dtype=np.float64)
     return RunSeries(
         run=log.run,
-        t_s=joined["t"].to_numpy(dtype=np.float64),
-        attitude_rpy_deg=_rpy_deg(rot),
-        attitude_ref_rpy_deg=_rpy_deg(rot_ref),
-        attitude_error_rpy_deg=_rpy_deg(rot_ref * rot.inv()),
-        position_error_xyz_m=np.ascontiguousarray(e_p),
+        t_s=np.ascontiguousarray(sig.t[keep]),
+        attitude_rpy_deg=cols("roll", "pitch", "yaw"),
+        attitude_ref_rpy_deg=cols("ref_roll", "ref_pitch", "ref_yaw"),
+        attitude_error_rpy_deg=cols("e_roll", "e_pitch", "e_yaw"),
+        position_error_xyz_m=cols("ex", "ey", "ez"),
         t_rotor_s=t_rotor,
         rotor_speed_rad_s=speeds,
     )

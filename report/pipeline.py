@@ -20,7 +20,7 @@ import fahex_analysis
 from fahex_analysis.errors import ConfigError, FahexError
 from fahex_analysis.flightlog import FlightLog, RunId
 from fahex_analysis.ingest.load import load_flightlog
-from fahex_analysis.metrics import CampaignMetrics, RunMetrics, run_metrics
+from fahex_analysis.metrics import CampaignMetrics, RunMetrics, error_signals, run_metrics
 from fahex_analysis.metrics.windows import Window as MetricWindow
 from fahex_analysis.replay import detect_windows, disturbance_wrench, replay, residual_report
 from fahex_analysis.report.figures import (
@@ -122,9 +122,10 @@ def analyse_flightlog(
         if run.experiment == "exp3" and not _has_events(log, ("gust_on", "gust_off")):
             gusts = detect_windows(disturbance_wrench(flown, calibrate=True), "gust")
             detected = [("gust", float(w.t_start), float(w.t_end)) for w in gusts]
-    metrics = run_metrics(log, detected_loads=loads, detected_gusts=gusts)
+    signals = error_signals(log)  # computed once for the numbers and for the plots
+    metrics = run_metrics(log, signals=signals, detected_loads=loads, detected_gusts=gusts)
     series = run_series_from_flightlog(
-        log, t_start_s=metrics.window.t_start, t_end_s=metrics.window.t_end
+        log, t_start_s=metrics.window.t_start, t_end_s=metrics.window.t_end, signals=signals
     )
     windows = _shading((*metrics.steps, *metrics.loads, *metrics.gusts))
     return LogAnalysis(
