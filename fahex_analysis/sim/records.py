@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 from fahex_analysis import __version__
 from fahex_analysis.control.controller import ControllerOutput
+from fahex_analysis.control.reference import Reference
 from fahex_analysis.flightlog import CONTROLLER_COLUMNS, TABLE_COLUMNS
 from fahex_analysis.sim.disturbance import jet_speed_field
 from fahex_analysis.sim.params import SimParams
@@ -183,7 +184,8 @@ def _frame(columns: list[str], t: Array, values: Array) -> pd.DataFrame:
 
 def stack_outputs(outputs: list[ControllerOutput]) -> dict[str, Array]:
     """Per-tick controller outputs of the whole batch as arrays (n_ctrl, B, k)."""
-    stacked = {f: np.stack([getattr(o.reference, f) for o in outputs]) for f in o_ref_fields()}
+    # Reference's fields come in the order of the controller table's reference columns.
+    stacked = {f: np.stack([getattr(o.reference, f) for o in outputs]) for f in Reference._fields}
     stacked["nu"] = np.stack([o.nu for o in outputs])
     stacked["u"] = np.stack([o.u for o in outputs])
     stacked["w_cmd"] = np.stack([o.w_cmd for o in outputs])
@@ -196,7 +198,7 @@ def stack_outputs(outputs: list[ControllerOutput]) -> dict[str, Array]:
 def _controller_frame(
     spec: RunSpec, t: Array, outputs: dict[str, Array], noise: Array, i: int, rate_hz: float
 ) -> pd.DataFrame:
-    blocks = [outputs[f][:, i] for f in (*o_ref_fields(), "nu", "u", "w_cmd")]
+    blocks = [outputs[f][:, i] for f in (*Reference._fields, "nu", "u", "w_cmd")]
     values = np.concatenate(blocks, axis=1)
     data: dict[str, object] = {"t": t, "controller": spec.run.controller, "rate_hz": float(rate_hz)}
     names = CONTROLLER_COLUMNS[3 : 3 + values.shape[1]]
@@ -211,11 +213,6 @@ def _controller_frame(
         for j in range(6):
             data[f"{prefix}_{j + 1}"] = np.ascontiguousarray(block[:, j])
     return pd.DataFrame(data)[CONTROLLER_COLUMNS]
-
-
-def o_ref_fields() -> tuple[str, ...]:
-    """Reference fields in the order of the controller table's columns."""
-    return ("p_ref", "v_ref", "a_ref", "q_ref", "w_ref", "dw_ref")
 
 
 def _gust_events(t: Array, p_true: Array, sim: SimParams) -> list[tuple[float, str, str]]:
