@@ -70,6 +70,9 @@ TABLE_COLUMNS: dict[str, list[str]] = {
     "sim_wrench": ["t", "fx", "fy", "fz", "mx", "my", "mz"],
 }
 
+# File suffixes of the log formats ingest reads (it picks the reader by content, not by these).
+LOG_SUFFIXES = (".mcap", ".bag", ".tlog", ".bin", ".ulg", ".db3")
+
 # Tables a FlightLog must have for replay; the others may be empty.
 REQUIRED_TABLES = ("pose", "imu", "esc", "state", "setpoint")
 
@@ -117,7 +120,7 @@ class RunId:
     def try_from_path(cls, path: Path) -> RunId | None:
         """Run identity from a file name, or None when the name does not follow the spec."""
         name = path.name
-        for suffix in (".mcap", ".bag", ".tlog", ".bin", ".ulg", ".db3"):
+        for suffix in LOG_SUFFIXES:
             if name.endswith(suffix):
                 name = name[: -len(suffix)]
                 break

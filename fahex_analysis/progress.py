@@ -28,6 +28,9 @@ class Progress:
         self.done = min(self.total, self.done + amount)
         self._draw()
 
+    def _count(self) -> str:
+        return f"{self.done:g}/{self.total:g}"
+
     def _draw(self) -> None:
         if not self.enabled:
             return
@@ -37,7 +40,9 @@ class Progress:
         if self._tty:
             width = 30
             bar = "#" * int(width * frac) + "-" * (width - int(width * frac))
-            self.stream.write(f"\r{self.label} [{bar}] {100 * frac:5.1f} % eta {eta:5.0f} s")
+            self.stream.write(
+                f"\r{self.label} [{bar}] {self._count()} {100 * frac:5.1f} % eta {eta:5.0f} s"
+            )
             if frac >= 1.0:
                 self.stream.write("\n")
             self.stream.flush()
@@ -45,5 +50,7 @@ class Progress:
         decile = int(10 * frac)
         if decile != self._last_decile:
             self._last_decile = decile
-            self.stream.write(f"{self.label}: {100 * frac:.0f} % ({elapsed:.0f} s)\n")
+            self.stream.write(
+                f"{self.label}: {100 * frac:.0f} % ({self._count()}, {elapsed:.0f} s)\n"
+            )
             self.stream.flush()

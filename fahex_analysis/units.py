@@ -7,9 +7,6 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-RPM_TO_RAD_S = 2.0 * math.pi / 60.0
-RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
-
 
 def rpm_to_rad_s(rpm: ArrayLike) -> NDArray[np.float64]:
     """Mechanical RPM (any float dtype) → rad/s as float64."""
@@ -19,5 +16,5 @@ def rpm_to_rad_s(rpm: ArrayLike) -> NDArray[np.float64]:
 
 
 def rad_s_to_rpm(speed: ArrayLike) -> NDArray[np.float64]:
-    """rad/s → RPM as float64."""
-    return np.asarray(speed, dtype=np.float64) * RAD_S_TO_RPM
+    """rad/s → RPM as float64 (the writers' formula; float32 for the EscTelemetry message)."""
+    return np.asarray(speed, dtype=np.float64) * 60.0 / (2.0 * math.pi)

@@ -441,6 +441,16 @@ def _ingest(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[s
     return FlightLog(tables=tables, run=run, provenance=provenance)
 
 
+def group_by_run(paths: Sequence[Path]) -> dict[str, list[Path]]:
+    """Files of one run share a stem (``run01.mcap`` + ``run01.tlog``): grouped, in given order."""
+    groups: dict[str, list[Path]] = {}
+    for path in paths:
+        path = Path(path)
+        stem = path.name if path.is_dir() else path.stem
+        groups.setdefault(stem, []).append(path)
+    return groups
+
+
 def load_flightlog(
     paths: Path | str | Sequence[Path | str],
     *,

@@ -25,7 +25,6 @@ time plus the recorder time elapsed since (counted as ``esc.stamp_from_log_time`
 
 from __future__ import annotations
 
-import math
 import os
 from collections import Counter, defaultdict
 from collections.abc import Callable, Sequence
@@ -43,12 +42,12 @@ from fahex_analysis.ingest.frames import (
     q_enu_flu_from_ned_frd,
     q_wxyz_from_euler_ned,
 )
+from fahex_analysis.units import rpm_to_rad_s
 
 # Unit conversions of SCALED_IMU/RAW_IMU (ArduPilot's send_raw_imu uses the same scaling).
 STANDARD_GRAVITY = 9.80665  # m/s² per g; "mg" is defined by standard gravity
 MG_TO_M_S2 = STANDARD_GRAVITY * 1e-3
 MRAD_TO_RAD = 1e-3
-RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 _IMU_PRIORITY = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU", "SCALED_IMU2", "SCALED_IMU3")
 _POSE_PRIORITY = ("ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE")
@@ -162,7 +161,7 @@ def _esc_table(rows: Sequence[tuple[int, int, float, float, float, float]]) -> p
         {
             "t_ns": np.array([r[0] for r in rows], dtype=np.int64),
             "rotor": arr[:, 1].astype(np.int64),
-            "speed": arr[:, 2] * RPM_TO_RAD_S,
+            "speed": rpm_to_rad_s(arr[:, 2]),
             "voltage": arr[:, 3],
             "current": arr[:, 4],
             "temperature": arr[:, 5],

@@ -14,7 +14,6 @@ else ``timestamp`` (µs since boot).
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +23,8 @@ import pandas as pd
 from fahex_analysis.errors import LogFormatError
 from fahex_analysis.flightlog import Provenance
 from fahex_analysis.ingest.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
+from fahex_analysis.units import rpm_to_rad_s
 
-RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 TOPICS = (
     "sensor_combined",
     "vehicle_odometry",
@@ -158,7 +157,7 @@ def _esc(data: dict[str, np.ndarray]) -> pd.DataFrame:
                 {
                     "t_ns": t_ns[present],
                     "rotor": np.full(int(present.sum()), i + 1, dtype=np.int64),
-                    "speed": np.asarray(rpm, np.float64)[present] * RPM_TO_RAD_S,
+                    "speed": rpm_to_rad_s(np.asarray(rpm)[present]),
                     "voltage": np.asarray(data[f"esc[{i}].esc_voltage"], np.float64)[present],
                     "current": np.asarray(data[f"esc[{i}].esc_current"], np.float64)[present],
                     "temperature": np.asarray(data[f"esc[{i}].esc_temperature"], np.float64)[

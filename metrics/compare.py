@@ -142,20 +142,9 @@ def compare_controllers(
                 }
             )
     frame = pd.DataFrame(rows, columns=COMPARE_COLUMNS)
-    float_cols = [
-        "geo",
-        "indi",
-        "diff",
-        "ci_low",
-        "ci_high",
-        "p_value",
-        "boot_low",
-        "boot_high",
-        "confidence",
-    ]
-    frame = frame.astype(
-        {**dict.fromkeys(float_cols, "float64"), "n_geo": "int64", "n_indi": "int64"}
-    )
+    counts = ("n_geo", "n_indi")
+    float_cols = [c for c in COMPARE_COLUMNS[5:] if c not in counts]
+    frame = frame.astype({**dict.fromkeys(float_cols, "float64"), **dict.fromkeys(counts, "int64")})
     for col in ("experiment", "condition", "metric", "statistic", "unit"):
         frame[col] = frame[col].astype("str")
     return frame

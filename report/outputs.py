@@ -344,6 +344,18 @@ def provenance_lines(provenance: Mapping[str, Any], limit: int = 400) -> list[tu
     return out
 
 
+def _document_context(provenance: Mapping[str, Any], options: ReportOptions) -> dict[str, Any]:
+    """What report.tex and index.html both state: title, version, definitions, provenance."""
+    return {
+        "title": options.title,
+        "tool_version": fahex_analysis.__version__,
+        "metric_definitions": METRIC_DEFINITIONS,
+        "statistic_definitions": STATISTIC_DEFINITIONS,
+        "representative_rule": REPRESENTATIVE_RUN_RULE,
+        "provenance": provenance_lines(provenance),
+    }
+
+
 def render_report_tex(
     tables: Sequence[TableData],
     figures_out: Sequence[_FigureOut],
@@ -360,11 +372,7 @@ def render_report_tex(
         tex_environment()
         .get_template("report.tex.j2")
         .render(
-            title=options.title,
-            tool_version=fahex_analysis.__version__,
-            metric_definitions=METRIC_DEFINITIONS,
-            statistic_definitions=STATISTIC_DEFINITIONS,
-            representative_rule=REPRESENTATIVE_RUN_RULE,
+            **_document_context(provenance, options),
             spread_note=spread_note(options.tables),
             tables=[f"tables/{t.spec.name}.tex" for t in tables],
             comparisons=None if comparisons is None else f"tables/{COMPARISON_FILE}",
@@ -378,7 +386,6 @@ def render_report_tex(
                 }
                 for f in figures_out
             ],
-            provenance=provenance_lines(provenance),
         )
     )
 
@@ -398,17 +405,12 @@ def render_index_html(
         html_environment()
         .get_template("index.html.j2")
         .render(
-            title=options.title,
-            tool_version=fahex_analysis.__version__,
-            metric_definitions=METRIC_DEFINITIONS,
-            statistic_definitions=STATISTIC_DEFINITIONS,
-            representative_rule=REPRESENTATIVE_RUN_RULE,
+            **_document_context(provenance, options),
             tables=[Markup(render_table_html(t, options.tables)) for t in tables],
             comparisons=None
             if comparisons is None
             else Markup(render_comparison_html(comparisons)),
             figures=[{"png": f"figures/{f.stem}.png", "caption": f.caption} for f in figures_out],
-            provenance=provenance_lines(provenance),
         )
     )
 

@@ -19,10 +19,11 @@ import pandas as pd
 import fahex_analysis
 from fahex_analysis.errors import ConfigError, FahexError
 from fahex_analysis.flightlog import FlightLog, RunId
-from fahex_analysis.ingest.load import load_flightlog
+from fahex_analysis.ingest.load import group_by_run, load_flightlog
 from fahex_analysis.metrics import CampaignMetrics, RunMetrics, error_signals, run_metrics
 from fahex_analysis.metrics.windows import Window as MetricWindow
 from fahex_analysis.replay import detect_windows, disturbance_wrench, replay, residual_report
+from fahex_analysis.report.definitions import REPRESENTATIVE_RUN_RULE
 from fahex_analysis.report.figures import (
     Case,
     RunSeries,
@@ -33,8 +34,6 @@ from fahex_analysis.report.figures import (
     run_series_from_flightlog,
 )
 from fahex_analysis.report.outputs import ExtraFigure, ReportOptions, ReportPaths, write_report
-
-LOG_SUFFIXES = (".mcap", ".bag", ".tlog", ".bin", ".ulg", ".db3")
 
 
 @dataclass(frozen=True)
@@ -61,15 +60,6 @@ class ReportBuild:
     campaign: CampaignMetrics
     log_hashes: dict[str, str]
     warnings: list[str] = field(default_factory=list)
-
-
-def group_run_files(paths: Sequence[Path]) -> list[tuple[Path, ...]]:
-    """Files of one run share a stem (``run.mcap`` + ``run.tlog``): group them, keep order."""
-    groups: dict[str, list[Path]] = {}
-    for path in paths:
-        stem = path.name if path.is_dir() else path.stem
-        groups.setdefault(stem, []).append(path)
-    return [tuple(g) for g in groups.values()]
 
 
 def _shading(windows: Sequence[MetricWindow]) -> tuple[Window, ...]:
@@ -186,7 +176,7 @@ def analyse_logs(
     Returns the analyses and the runs that failed (FahexError: broken log, missing signal, empty
     window), so one bad file does not cost the report of the others.
     """
-    groups = group_run_files(paths)
+    groups = [tuple(g) for g in group_by_run(paths).values()]
     if not groups:
         raise ConfigError("no logs given")
     work = [(g, cache_dir, use_cache, residuals) for g in groups]
@@ -239,21 +229,20 @@ def build_report(
     by_case: dict[Case, list[LogAnalysis]] = {}
     for a in runs:
         by_case.setdefault(a.run.case, []).append(a)
-    series: dict[Case, RunSeries] = {}
-    windows: dict[Case, tuple[Window, ...]] = {}
+    representatives: dict[Case, LogAnalysis] = {}
     for case, members in by_case.items():
         chosen = representative_run({a.run.run: a.metrics.e_pos.mean for a in members})
-        rep = next(a for a in members if a.run.run == chosen)
-        series[case] = rep.series
-        windows[case] = rep.windows
+        representatives[case] = next(a for a in members if a.run.run == chosen)
+    series = {case: rep.series for case, rep in representatives.items()}
+    windows = {case: rep.windows for case, rep in representatives.items()}
     provenance = {
         "tool": f"fahex-analysis {fahex_analysis.__version__}",
         "log_hashes": log_hashes,
-        "representative_run_rule": "run whose mean position error is closest to the case median",
+        "representative_run_rule": REPRESENTATIVE_RUN_RULE,
         **(extra_provenance or {}),
     }
     comparisons = campaign.compare()
-    extra = _replay_figures(by_case, series, cache_dir, use_cache)
+    extra = _replay_figures(representatives, cache_dir, use_cache)
     paths = write_report(
         out_dir,
         metrics_df=metrics_df,
@@ -277,13 +266,8 @@ def build_report(
     return ReportBuild(paths, metrics_df, campaign, log_hashes, warnings)
 
 
-def _representative(members: list[LogAnalysis], chosen: RunSeries) -> LogAnalysis:
-    return next(a for a in members if a.series is chosen)
-
-
 def _replay_figures(
-    by_case: dict[Case, list[LogAnalysis]],
-    series: dict[Case, RunSeries],
+    representatives: dict[Case, LogAnalysis],
     cache_dir: Path | None,
     use_cache: bool,
 ) -> dict[str, ExtraFigure]:
@@ -293,10 +277,10 @@ def _replay_figures(
     the (cached) ingest, which is cheaper than shipping every run's commands between processes.
     """
     figures: dict[str, ExtraFigure] = {}
-    cases = sorted(c for c, members in by_case.items() if members[0].paths)
+    cases = sorted(c for c, rep in representatives.items() if rep.paths)
     if not cases:
         return figures
-    first = _representative(by_case[cases[0]], series[cases[0]])
+    first = representatives[cases[0]]
     log = load_flightlog(list(first.paths), cache_dir=cache_dir, use_cache=use_cache)
     if len(log.controller):
         result = replay(log, controller=first.run.controller)
@@ -310,7 +294,7 @@ def _replay_figures(
     exp2 = [c for c in cases if c[0] == "exp2"]
     if exp2:
         case = ("exp2", "indi", "nominal") if ("exp2", "indi", "nominal") in exp2 else exp2[0]
-        rep = _representative(by_case[case], series[case])
+        rep = representatives[case]
         log = load_flightlog(list(rep.paths), cache_dir=cache_dir, use_cache=use_cache)
         if len(log.controller):
             wrench = disturbance_wrench(replay(log, controller=rep.run.controller), calibrate=True)

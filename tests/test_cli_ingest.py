@@ -9,7 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from fahex_analysis.cli.ingest import group_runs, main
+from fahex_analysis.cli.ingest import main
+from fahex_analysis.ingest.load import group_by_run
 from fahex_analysis.logformat.tlog_writer import write_run_tlog
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "reallogs"
@@ -123,7 +124,7 @@ def test_jobs_and_progress_with_one_bad_run(
 
 def test_group_runs_by_stem(tmp_path: Path) -> None:
     paths = [tmp_path / "a.mcap", tmp_path / "a.tlog", tmp_path / "b.mcap"]
-    assert group_runs(paths) == {"a": paths[:2], "b": paths[2:]}
+    assert group_by_run(paths) == {"a": paths[:2], "b": paths[2:]}
 
 
 def test_real_logs_ingest_with_allow_missing(

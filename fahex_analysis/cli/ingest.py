@@ -20,6 +20,8 @@ import numpy as np
 
 from fahex_analysis.errors import FahexError
 from fahex_analysis.flightlog import REQUIRED_TABLES, FlightLog
+from fahex_analysis.ingest.load import group_by_run
+from fahex_analysis.progress import Progress
 
 PROG = "fahex-ingest"
 
@@ -42,15 +44,6 @@ class RunResult(NamedTuple):
     stem: str
     summary: str | None
     error: str | None
-
-
-def group_runs(paths: Sequence[Path]) -> dict[str, list[Path]]:
-    """Files grouped by stem (name without its last suffix), in command-line order."""
-    groups: dict[str, list[Path]] = {}
-    for path in paths:
-        stem = path.name if path.is_dir() else path.stem
-        groups.setdefault(stem, []).append(path)
-    return groups
 
 
 def _rate_hz(t: np.ndarray) -> float:
@@ -130,26 +123,6 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
     return RunResult(stem, summarize(flightlog, stem), None)
 
 
-class Progress:
-    """A one-line progress bar on a stream (redrawn in place on a terminal)."""
-
-    def __init__(self, total: int, stream: TextIO, width: int = 30) -> None:
-        self.total, self.done, self.stream, self.width = total, 0, stream, width
-        self.tty = stream.isatty()
-
-    def step(self, label: str) -> None:
-        """Count one finished item and redraw."""
-        self.done += 1
-        filled = self.width * self.done // max(self.total, 1)
-        bar = "#" * filled + "." * (self.width - filled)
-        text = f"[{bar}] {self.done}/{self.total} {label}"
-        if self.tty:
-            self.stream.write("\r" + text + ("\n" if self.done == self.total else ""))
-        else:
-            self.stream.write(text + "\n")
-        self.stream.flush()
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of fahex-ingest."""
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
@@ -193,20 +166,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _run_all(jobs: list[RunJob], n_jobs: int, err: TextIO, debug: bool) -> list[RunResult]:
-    progress = Progress(len(jobs), err) if len(jobs) > 1 or n_jobs > 1 else None
+    show = len(jobs) > 1 or n_jobs > 1
+    progress = Progress(len(jobs), f"{PROG}: ingesting", enabled=show, stream=err)
     results: list[RunResult] = []
     if n_jobs <= 1 or len(jobs) <= 1 or debug:
         for job in jobs:
             results.append(ingest_run(job, catch=not debug))
-            if progress:
-                progress.step(job.stem)
+            progress.advance()
         return results
     with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs))) as pool:
         futures: dict[Future[RunResult], RunJob] = {pool.submit(ingest_run, j): j for j in jobs}
         for future in as_completed(futures):
             results.append(future.result())
-            if progress:
-                progress.step(futures[future].stem)
+            progress.advance()
     order = {j.stem: i for i, j in enumerate(jobs)}
     return sorted(results, key=lambda r: order.get(r.stem, len(order)))
 
@@ -227,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             not args.no_cache,
             args.allow_missing,
         )
-        for stem, paths in group_runs(args.logs).items()
+        for stem, paths in group_by_run(args.logs).items()
     ]
     try:
         from fahex_analysis.ingest.topics import load_topic_map

@@ -25,11 +25,11 @@ from pathlib import Path
 import fahex_analysis
 from fahex_analysis.cli.common import run_command
 from fahex_analysis.errors import CheckError, ConfigError
+from fahex_analysis.flightlog import LOG_SUFFIXES
 from fahex_analysis.progress import Progress
 from fahex_analysis.report.expected import check_expected, format_diff_table, write_expected
 from fahex_analysis.report.outputs import ReportOptions
 from fahex_analysis.report.pipeline import (
-    LOG_SUFFIXES,
     LogAnalysis,
     LogFailure,
     analyse_logs,

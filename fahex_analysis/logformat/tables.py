@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from fahex_analysis.flightlog import TABLE_COLUMNS
 from fahex_analysis.ingest.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
-from fahex_analysis.units import rpm_to_rad_s
+from fahex_analysis.units import rad_s_to_rpm, rpm_to_rad_s
 
 FieldColumns = Mapping[str, npt.NDArray[np.generic]]
 
@@ -30,7 +30,7 @@ N_ROTORS = 6
 
 def rpm_from_rad_s(speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
     """Rotor speed rad/s -> rpm as the EscTelemetry message stores it (float32)."""
-    return (np.asarray(speed, dtype=np.float64) * 60.0 / (2.0 * np.pi)).astype(np.float32)
+    return rad_s_to_rpm(speed).astype(np.float32)
 
 
 # The reader's conversion is the simulator's: one formula, so logged speeds round-trip exactly.

@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from fahex_analysis.control.law import matvec, rotor_input
 from fahex_analysis.quaternion import cross3, quat_multiply, quat_rotate, quat_rotate_inverse
 from fahex_analysis.vehicle import G, PlantModel
 
@@ -62,26 +63,25 @@ class Dynamics:
         self.mass = plant.mass_kg
         self.inertia = np.diag(plant.inertia_kg_m2)
         self.inertia_inv = 1.0 / self.inertia
-        self.f1_t = plant.f1.T.copy()  # (6, 3): u @ F1ᵀ = F1 u for row vectors
+        self.f1_t = plant.f1.T.copy()  # (6, 3), row-vector layout for the compiled kernel
         self.f2_t = plant.f2.T.copy()
         self.tau = plant.motor_time_constant_s
 
+    def specific_force(self, rotor: Array, f_ext_body: Array) -> Array:
+        """What an ideal accelerometer at the CoM reads [m/s², body]: (F1 u + f_ext) / m."""
+        return (matvec(self.plant.f1, rotor_input(rotor)) + f_ext_body) / self.mass
+
     def derivative(self, s: RigidState, forcing: Forcing) -> tuple[RigidState, Array]:
         """Time derivative of the state, and the specific force in body axes [m/s²]."""
-        u = s.rotor * np.abs(s.rotor)
         f_ext, tau_ext = external_wrench(s, forcing)
-        force_body = u @ self.f1_t + f_ext
-        specific_force = force_body / self.mass
+        specific_force = self.specific_force(s.rotor, f_ext)
         acc = quat_rotate(s.q, specific_force) - G * E3
         jw = self.inertia * s.w
-        w_dot = (u @ self.f2_t + tau_ext - cross3(s.w, jw)) * self.inertia_inv
+        torque = matvec(self.plant.f2, rotor_input(s.rotor)) + tau_ext
+        w_dot = (torque - cross3(s.w, jw)) * self.inertia_inv
         q_dot = 0.5 * quat_multiply(s.q, np.concatenate((np.zeros_like(s.w[:, :1]), s.w), -1))
         rotor_dot = (forcing.w_cmd - s.rotor) / self.tau
         return RigidState(s.v, acc, q_dot, w_dot, rotor_dot), specific_force
-
-    def specific_force(self, s: RigidState, forcing: Forcing) -> Array:
-        """What an ideal accelerometer at the CoM reads [m/s², body]."""
-        return self.derivative(s, forcing)[1]
 
     def rk4_step(self, s: RigidState, forcing: Forcing, dt: float) -> RigidState:
         """One classical Runge-Kutta step of length dt [s]; quaternion renormalised."""

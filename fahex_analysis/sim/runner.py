@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from fahex_analysis.control import ControllerInputs, ModelArrays, controller_step, default_params
 from fahex_analysis.control.controller import ControllerOutput, design_filter
-from fahex_analysis.control.law import matvec, rotor_input
+from fahex_analysis.control.law import matvec
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.quaternion import quat_exp, quat_multiply
 from fahex_analysis.sim.disturbance import (
@@ -40,7 +40,7 @@ from fahex_analysis.sim.streams import (
     imu_noise_sigma,
     rotor_plane_basis,
 )
-from fahex_analysis.units import RAD_S_TO_RPM, rpm_to_rad_s
+from fahex_analysis.units import rad_s_to_rpm, rpm_to_rad_s
 from fahex_analysis.vehicle import N_ROTORS, VehicleConfig, control_model, plant_model
 
 Array = NDArray[np.float64]
@@ -177,7 +177,7 @@ def simulate_batch(
         if n % imu_div == 0:
             k = n // imu_div
             f_ext, tau_ext = external_wrench(state, forcing)
-            specific = (matvec(dyn.plant.f1, rotor_input(state.rotor)) + f_ext) / dyn.mass
+            specific = dyn.specific_force(state.rotor, f_ext)
             amp = streams.vib_amp * (state.rotor / omega_h) ** 2
             c, s = np.cos(phase), np.sin(phase)
             vib_a = sim.vibration_accel * (matvec(e1.T, amp * c) + matvec(e2.T, amp * s))
@@ -204,7 +204,7 @@ def simulate_batch(
             delayed = (
                 rotor_hist[(n - esc_delay) % (esc_delay + 1)] if n >= esc_delay else rotor_hist[0]
             )
-            rpm = np.round(delayed * RAD_S_TO_RPM / sim.esc_rpm_quantum) * sim.esc_rpm_quantum
+            rpm = np.round(rad_s_to_rpm(delayed) / sim.esc_rpm_quantum) * sim.esc_rpm_quantum
             rpm32 = rpm.astype(np.float32)
             esc_rpm_log[n // esc_div] = rpm32
             w_meas = rpm_to_rad_s(rpm32)
