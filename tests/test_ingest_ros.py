@@ -19,9 +19,8 @@ from fahex_analysis.logformat.samples import random_run_tables
 from fahex_analysis.logformat.tables import rad_s_from_rpm, rpm_from_rad_s
 
 START_NS = 1_712_000_000_000_000_000
+# The real logs sit beside the repository (../shared/reallogs); tests using them skip without it.
 REAL = Path(__file__).resolve().parents[2] / "shared" / "reallogs"
-if not REAL.exists():
-    REAL = Path("/work/shared/reallogs")
 VELOCITY = ("vx", "vy", "vz")
 
 

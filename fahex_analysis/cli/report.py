@@ -2,8 +2,8 @@
 
 Examples::
 
-    fahex-report logs/exp2/*.mcap --out report            # one experiment
-    fahex-report logs --out report --jobs 2               # every log below logs/ (a campaign)
+    fahex-report logs/exp2/*.mcap --out reports/exp2      # one experiment
+    fahex-report logs --out reports/all --jobs 2          # every log below logs/ (a campaign)
     fahex-report logs --write-expected data/expected/ci.json --no-report
     fahex-report logs --check data/expected/ci.json       # exit 1 and a diff table on drift
 
@@ -50,7 +50,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add = parser.add_argument
     add("logs", nargs="+", type=Path, help="log files, or folders searched for logs recursively")
-    add("--out", type=Path, default=Path("report"), help="report folder (default ./report)")
+    # Not ./report: that is the report stage's source folder in a checkout of this repository.
+    add(
+        "--out",
+        type=Path,
+        default=Path("fahex-report"),
+        help="report folder (default ./fahex-report)",
+    )
     add("--jobs", type=int, default=1, help="worker processes for the per-log work (default 1)")
     add("--no-cache", action="store_true", help="re-ingest every log, ignore the Parquet cache")
     add(
