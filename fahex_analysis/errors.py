@@ -19,6 +19,10 @@ class ConfigError(FahexError, ValueError):
     """A configuration file or parameter is invalid."""
 
 
+class RunIdentityError(ConfigError):
+    """A run identity (metadata, file name, manifest) breaks the grammar of ``identity``."""
+
+
 class LogFormatError(FahexError, ValueError):
     """A file is not a readable flight log (wrong format, corrupt, empty)."""
 
@@ -31,17 +35,36 @@ class LogFormatError(FahexError, ValueError):
 class MissingSignalError(FahexError, KeyError):
     """A required signal is absent from a log."""
 
-    def __init__(self, path: Path | str, signal: str, available: Iterable[str]) -> None:
+    def __init__(
+        self, path: Path | str, signal: str, available: Iterable[str], *, cause: str = ""
+    ) -> None:
         self.path = Path(path)
         self.signal = signal
         self.available = sorted(available)
+        self.cause = cause  # e.g. "2 corrupt chunks skipped": the data it may have been in
         listing = ", ".join(self.available) if self.available else "none"
+        lost = f", probably in data lost from a damaged log ({cause})" if cause else ""
         super().__init__(
-            f"{self.path}: required signal '{signal}' not found; topics present: {listing}"
+            f"{self.path}: required signal '{signal}' not found{lost}; topics present: {listing}"
         )
 
     def __str__(self) -> str:  # KeyError would otherwise quote the message
         return str(self.args[0])
+
+
+class OutputError(FahexError, OSError):
+    """An output cannot be written: a file where a folder belongs, read-only, disk full, locked."""
+
+    def __init__(self, path: Path | str, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+    def __str__(self) -> str:  # OSError would otherwise format errno/strerror
+        return str(self.args[0])
+
+    def __reduce__(self) -> tuple[type[OutputError], tuple[Path, str]]:  # for worker processes
+        return (type(self), (self.path, self.problem))
 
 
 class EmptyWindowError(FahexError, ValueError):

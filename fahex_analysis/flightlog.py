@@ -8,24 +8,20 @@ run's common clock. Column lists live here once (``TABLE_COLUMNS``).
 
 from __future__ import annotations
 
-import re
+from collections.abc import MutableMapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
+# The identity grammar lives in ``identity``; re-exported here, where callers have found it.
+from fahex_analysis.identity import CONDITIONS as CONDITIONS
+from fahex_analysis.identity import CONTROLLERS as CONTROLLERS
+from fahex_analysis.identity import EXPERIMENTS as EXPERIMENTS
+from fahex_analysis.identity import LOG_SUFFIXES as LOG_SUFFIXES
+from fahex_analysis.identity import RunId as RunId
+from fahex_analysis.lazytables import LazyTables
 
-from fahex_analysis.errors import ConfigError
-
-CONTROLLERS = ("geo", "indi")
-EXPERIMENTS = ("exp1", "exp2", "exp3", "exp4", "exp5")
-CONDITIONS: dict[str, tuple[str, ...]] = {
-    "exp1": ("nominal", "cf0.5"),
-    "exp2": ("nominal",),
-    "exp3": ("nominal", "gust"),
-    "exp4": ("500hz", "250hz", "125hz", "62.5hz", "50hz"),
-    "exp5": ("noise0", "noise1", "noise3", "noise7", "noise15", "noise31"),
-}
+if TYPE_CHECKING:  # pandas costs ~0.5 s to import; the commands' --help must not pay it
+    import pandas as pd
 
 _VEC3 = ("x", "y", "z")
 
@@ -70,64 +66,8 @@ TABLE_COLUMNS: dict[str, list[str]] = {
     "sim_wrench": ["t", "fx", "fy", "fz", "mx", "my", "mz"],
 }
 
-# File suffixes of the log formats ingest reads (it picks the reader by content, not by these).
-LOG_SUFFIXES = (".mcap", ".bag", ".tlog", ".bin", ".ulg", ".db3")
-
 # Tables a FlightLog must have for replay; the others may be empty.
 REQUIRED_TABLES = ("pose", "imu", "esc", "state", "setpoint")
-
-_RUN_NAME = re.compile(
-    r"^(?P<experiment>exp[1-5])_(?P<controller>geo|indi)_(?P<condition>[A-Za-z0-9.]+)_run(?P<run>\d+)$"
-)
-
-
-@dataclass(frozen=True, order=True)
-class RunId:
-    """Identity of one run: (experiment, controller, condition, run index)."""
-
-    experiment: str
-    controller: str
-    condition: str
-    run: int
-
-    @property
-    def stem(self) -> str:
-        """File stem as the spec names logs, e.g. ``exp1_geo_cf0.5_run03``."""
-        return f"{self.experiment}_{self.controller}_{self.condition}_run{self.run:02d}"
-
-    @property
-    def case(self) -> tuple[str, str, str]:
-        """The grouping key (experiment, controller, condition)."""
-        return (self.experiment, self.controller, self.condition)
-
-    @classmethod
-    def from_stem(cls, stem: str) -> RunId:
-        """Parse ``exp<N>_<controller>_<condition>_run<NN>``; ConfigError when it does not match."""
-        match = _RUN_NAME.match(stem)
-        if match is None:
-            raise ConfigError(
-                f"'{stem}' is not a run name like 'exp1_geo_cf0.5_run03' "
-                "(exp<N>_<geo|indi>_<condition>_run<NN>)"
-            )
-        return cls(
-            experiment=match["experiment"],
-            controller=match["controller"],
-            condition=match["condition"],
-            run=int(match["run"]),
-        )
-
-    @classmethod
-    def try_from_path(cls, path: Path) -> RunId | None:
-        """Run identity from a file name, or None when the name does not follow the spec."""
-        name = path.name
-        for suffix in LOG_SUFFIXES:
-            if name.endswith(suffix):
-                name = name[: -len(suffix)]
-                break
-        try:
-            return cls.from_stem(name)
-        except ConfigError:
-            return None
 
 
 @dataclass
@@ -154,20 +94,31 @@ class Provenance:
 
 def empty_table(name: str) -> pd.DataFrame:
     """An empty table with the canonical columns of ``name``."""
+    import pandas as pd
+
     return pd.DataFrame({c: pd.Series(dtype="float64") for c in TABLE_COLUMNS[name]})
 
 
 @dataclass
 class FlightLog:
-    """One run: tidy tables keyed by name (see ``TABLE_COLUMNS``), identity and provenance."""
+    """One run: tidy tables keyed by name (see ``TABLE_COLUMNS``), identity and provenance.
 
-    tables: dict[str, pd.DataFrame]
+    ``tables`` is a dict, or a ``LazyTables`` (a cached run) that reads each table on first use.
+    """
+
+    tables: MutableMapping[str, pd.DataFrame]
     run: RunId | None = None
     provenance: Provenance = field(default_factory=Provenance)
 
-    def table(self, name: str) -> pd.DataFrame:
-        """The table ``name``, or an empty one with the canonical columns when absent."""
+    def table(self, name: str, columns: Sequence[str] | None = None) -> pd.DataFrame:
+        """The table ``name``, or an empty one with the canonical columns when absent.
+
+        ``columns``: the caller needs only these; the frame has at least those of them that the
+        table has (a lazily read table then reads only them, a loaded one is returned whole).
+        """
         if name in self.tables:
+            if columns is not None and isinstance(self.tables, LazyTables):
+                return self.tables.columns(name, columns)
             return self.tables[name]
         if name in TABLE_COLUMNS:
             return empty_table(name)

@@ -78,61 +78,166 @@ def default_config_path() -> Path:
     return Path(str(resources.files("fahex_analysis.data").joinpath("fahex.toml")))
 
 
-def _floats(table: dict[str, Any], key: str, n: int, where: str) -> tuple[float, ...]:
-    value = table.get(key)
-    if not isinstance(value, list) or len(value) != n:
-        raise ConfigError(f"{where}: '{key}' must be a list of {n} numbers, got {value!r}")
-    return tuple(float(v) for v in value)
+# Allocation matrices worse than this amplify a wrench error by more than 10⁴ in the rotor
+# commands: rotors (nearly) parallel or on one line; the vehicle is not fully actuated.
+MAX_ALLOCATION_CONDITION = 1e4
+
+# What each key must hold: "positive" (> 0), "nonneg" (≥ 0) or "finite"; lists give a length.
+_SECTIONS: dict[str, dict[str, tuple[str, int]]] = {
+    "geometry": {
+        "mass": ("positive", 0),
+        "arm_length": ("positive", 0),
+        "tilt_deg": ("finite", 0),
+        "arm_azimuth_step_deg": ("finite", 0),
+        "inertia": ("positive", 3),
+    },
+    "rotor": {
+        "thrust_to_weight": ("positive", 0),
+        "ctau_over_cf": ("finite", 0),
+        "speed_min_hz": ("positive", 0),
+        "speed_max_hz": ("positive", 0),
+        "motor_time_constant": ("positive", 0),
+    },
+    "plant": {
+        "cf_scale": ("positive", N_ROTORS),
+        "ctau_scale": ("positive", 0),
+        "mass_scale": ("positive", 0),
+        "inertia_scale": ("positive", 3),
+        "com_offset": ("finite", 3),
+        "drag_coefficient": ("nonneg", 3),
+    },
+}
+_RULE_TEXT = {"positive": "positive", "nonneg": "non-negative", "finite": "finite"}
 
 
-def _float(table: dict[str, Any], key: str, where: str) -> float:
-    if key not in table:
-        raise ConfigError(f"{where}: missing key '{key}'")
-    value = table[key]
-    if not isinstance(value, int | float):
-        raise ConfigError(f"{where}: '{key}' must be a number, got {value!r}")
-    return float(value)
+def _is_real(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _value_problem(key: str, value: object, rule: str, n: int) -> str | None:
+    """Why ``value`` cannot be ``key`` (None when it can)."""
+    if n:
+        if not isinstance(value, list) or len(value) != n or not all(map(_is_real, value)):
+            return f"'{key}' must be a list of {n} numbers, got {value!r}"
+        numbers = [float(v) for v in value]
+    else:
+        if not _is_real(value):
+            return f"'{key}' must be a number, got {value!r}"
+        numbers = [float(value)]  # type: ignore[arg-type]
+    ok = all(
+        math.isfinite(v) and (v > 0 if rule == "positive" else v >= 0 if rule == "nonneg" else True)
+        for v in numbers
+    )
+    if ok:
+        return None
+    if key in ("mass", "inertia"):
+        return f"'{key}' = {value!r}: mass and inertia must be positive and finite"
+    return f"'{key}' must be {_RULE_TEXT[rule]} and finite, got {value!r}"
+
+
+def read_config_toml(path: Path, what: str) -> dict[str, Any]:
+    """The TOML document at ``path``; ConfigError (one line) for a missing file, a folder, bytes
+    that are not UTF-8, invalid TOML."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{what} not found: {path}") from exc
+    except IsADirectoryError as exc:
+        raise ConfigError(f"{path}: is a folder; give the {what} TOML file") from exc
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from exc
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}); save it as UTF-8") from exc
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+
+
+def _allocation_problem(f_b: Array, what: str) -> str | None:
+    """Why the 6×6 effectiveness ``f_b`` cannot be inverted reliably (None when it can)."""
+    if not np.all(np.isfinite(f_b)):
+        return f"the {what} allocation matrix F_B is not finite"
+    cond = float(np.linalg.cond(f_b))
+    rank = int(np.linalg.matrix_rank(f_b))
+    if rank < 6 or not cond <= MAX_ALLOCATION_CONDITION:
+        return (
+            f"the {what} allocation matrix F_B has rank {rank} and condition number {cond:.3g} "
+            f"(needs rank 6 and at most {MAX_ALLOCATION_CONDITION:g}): the rotor axes do not "
+            "span every force and torque (tilt_deg = 0 makes them all parallel)"
+        )
+    return None
 
 
 def load_vehicle_config(path: Path | None = None) -> VehicleConfig:
-    """Read a vehicle TOML file (default: the shipped ``fahex.toml``)."""
+    """Read and validate a vehicle TOML file (default: the shipped ``fahex.toml``).
+
+    Every value must be a finite number of the right sign, lists of the right length, the
+    allocation matrices of the nominal and the plant model well-conditioned (rank 6, condition
+    number ≤ ``MAX_ALLOCATION_CONDITION``). All problems are reported in one ConfigError line.
+    """
     path = default_config_path() if path is None else Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ConfigError(f"vehicle config not found: {path}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
-    try:
-        geo, rotor, plant = raw["geometry"], raw["rotor"], raw["plant"]
-    except KeyError as exc:
-        raise ConfigError(f"{path}: missing section [{exc.args[0]}]") from exc
+    raw = read_config_toml(path, "vehicle config")
     where = str(path)
-    inertia = _floats(geo, "inertia", 3, where)
+    for section in _SECTIONS:
+        if section not in raw:
+            raise ConfigError(f"{where}: missing section [{section}]")
+        if not isinstance(raw[section], dict):
+            raise ConfigError(f"{where}: [{section}] must be a table, got {raw[section]!r}")
+    problems: list[str] = []
+    for section, keys in _SECTIONS.items():
+        table = raw[section]
+        for key, (rule, n) in keys.items():
+            if key not in table:
+                problems.append(f"missing key '{key}' in [{section}]")
+                continue
+            problem = _value_problem(key, table[key], rule, n)
+            if problem is not None:
+                problems.append(f"[{section}] {problem}")
+        unknown = sorted(set(table) - set(keys))
+        if unknown:
+            problems.append(f"unknown [{section}] keys: {', '.join(unknown)}")
+    if problems:
+        raise ConfigError(f"{where}: " + "; ".join(problems))
+    geo, rotor, plant = raw["geometry"], raw["rotor"], raw["plant"]
+
+    def vec3(table: dict[str, Any], key: str) -> tuple[float, float, float]:
+        x, y, z = (float(v) for v in table[key])
+        return (x, y, z)
+
     config = VehicleConfig(
-        mass_kg=_float(geo, "mass", where),
-        arm_length_m=_float(geo, "arm_length", where),
-        tilt_deg=_float(geo, "tilt_deg", where),
-        arm_azimuth_step_deg=_float(geo, "arm_azimuth_step_deg", where),
-        inertia_kg_m2=(inertia[0], inertia[1], inertia[2]),
-        thrust_to_weight=_float(rotor, "thrust_to_weight", where),
-        ctau_over_cf_m=_float(rotor, "ctau_over_cf", where),
-        speed_min_hz=_float(rotor, "speed_min_hz", where),
-        speed_max_hz=_float(rotor, "speed_max_hz", where),
-        motor_time_constant_s=_float(rotor, "motor_time_constant", where),
+        mass_kg=float(geo["mass"]),
+        arm_length_m=float(geo["arm_length"]),
+        tilt_deg=float(geo["tilt_deg"]),
+        arm_azimuth_step_deg=float(geo["arm_azimuth_step_deg"]),
+        inertia_kg_m2=vec3(geo, "inertia"),
+        thrust_to_weight=float(rotor["thrust_to_weight"]),
+        ctau_over_cf_m=float(rotor["ctau_over_cf"]),
+        speed_min_hz=float(rotor["speed_min_hz"]),
+        speed_max_hz=float(rotor["speed_max_hz"]),
+        motor_time_constant_s=float(rotor["motor_time_constant"]),
         plant=PlantDeviation(
-            cf_scale=_floats(plant, "cf_scale", N_ROTORS, where),
-            ctau_scale=_float(plant, "ctau_scale", where),
-            mass_scale=_float(plant, "mass_scale", where),
-            inertia_scale=_floats(plant, "inertia_scale", 3, where),  # type: ignore[arg-type]
-            com_offset_m=_floats(plant, "com_offset", 3, where),  # type: ignore[arg-type]
-            drag_coefficient=_floats(plant, "drag_coefficient", 3, where),  # type: ignore[arg-type]
+            cf_scale=tuple(float(v) for v in plant["cf_scale"]),
+            ctau_scale=float(plant["ctau_scale"]),
+            mass_scale=float(plant["mass_scale"]),
+            inertia_scale=vec3(plant, "inertia_scale"),
+            com_offset_m=vec3(plant, "com_offset"),
+            drag_coefficient=vec3(plant, "drag_coefficient"),
         ),
     )
-    if config.mass_kg <= 0 or min(config.inertia_kg_m2) <= 0:
-        raise ConfigError(f"{path}: mass and inertia must be positive")
-    if not 0 < config.speed_min_hz < config.speed_max_hz:
-        raise ConfigError(f"{path}: need 0 < speed_min_hz < speed_max_hz")
+    if not config.speed_min_hz < config.speed_max_hz:
+        problems.append("need 0 < speed_min_hz < speed_max_hz")
+    for what, f_b in (
+        ("nominal", np.vstack(_nominal_allocation(config))),
+        ("plant", np.vstack(_plant_allocation(config))),
+    ):
+        problem = _allocation_problem(f_b, what)
+        if problem is not None:
+            problems.append(problem)
+    if problems:
+        raise ConfigError(f"{where}: " + "; ".join(problems))
     return config
 
 
@@ -195,13 +300,25 @@ class ControlModel:
         return np.asarray(np.linalg.inv(self.f_b), dtype=np.float64)
 
 
-def control_model(config: VehicleConfig, cf_scale: float = 1.0) -> ControlModel:
-    """The controllers' nominal model; ``cf_scale`` scales c_f only (experiment 1 uses 0.5)."""
-    if cf_scale <= 0:
-        raise ConfigError(f"cf_scale must be positive, got {cf_scale}")
-    f1, f2 = allocation_matrices(
+def _nominal_allocation(config: VehicleConfig, cf_scale: float = 1.0) -> tuple[Array, Array]:
+    return allocation_matrices(
         rotor_positions(config), rotor_axes(config), config.cf * cf_scale, config.ctau
     )
+
+
+def _plant_allocation(config: VehicleConfig) -> tuple[Array, Array]:
+    dev = config.plant
+    positions = rotor_positions(config) - np.asarray(dev.com_offset_m)
+    cf = config.cf * np.asarray(dev.cf_scale)
+    ctau = config.ctau * dev.ctau_scale * np.asarray(dev.cf_scale)
+    return allocation_matrices(positions, rotor_axes(config), cf, ctau)
+
+
+def control_model(config: VehicleConfig, cf_scale: float = 1.0) -> ControlModel:
+    """The controllers' nominal model; ``cf_scale`` scales c_f only (experiment 1 uses 0.5)."""
+    if not (0 < cf_scale < math.inf):
+        raise ConfigError(f"cf_scale must be positive and finite, got {cf_scale}")
+    f1, f2 = _nominal_allocation(config, cf_scale)
     return ControlModel(
         mass_kg=config.mass_kg,
         inertia_kg_m2=np.diag(config.inertia_kg_m2),
@@ -231,10 +348,7 @@ class PlantModel:
 def plant_model(config: VehicleConfig) -> PlantModel:
     """The true vehicle the simulator integrates: nominal parameters with the plant deviation."""
     dev = config.plant
-    positions = rotor_positions(config) - np.asarray(dev.com_offset_m)
-    cf = config.cf * np.asarray(dev.cf_scale)
-    ctau = config.ctau * dev.ctau_scale * np.asarray(dev.cf_scale)
-    f1, f2 = allocation_matrices(positions, rotor_axes(config), cf, ctau)
+    f1, f2 = _plant_allocation(config)
     return PlantModel(
         mass_kg=config.mass_kg * dev.mass_scale,
         inertia_kg_m2=np.diag(np.asarray(config.inertia_kg_m2) * np.asarray(dev.inertia_scale)),

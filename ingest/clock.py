@@ -20,15 +20,15 @@ where the offset is best determined. Two estimators:
 from __future__ import annotations
 
 import itertools
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
-from scipy import signal
-from scipy.spatial.transform import Rotation
 
 from fahex_analysis.errors import FahexError
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -36,6 +36,9 @@ FloatArray = npt.NDArray[np.float64]
 MIN_TIMESYNC_PAIRS = 2
 MIN_CORRELATION = 0.3  # normalised correlation peak below this means the signals do not match
 XCORR_WINDOWS = 6
+# Correlation resamples both series on a uniform grid: bound its length (memory ∝ span) far above
+# any one run's log (minutes) so a stamp hours off cannot ask for gigabytes.
+MAX_CORRELATION_SPAN_S = 4 * 3600.0
 
 
 class ClockSyncError(FahexError, ValueError):
@@ -133,6 +136,8 @@ def angular_rate_magnitude_imu(imu: pd.DataFrame) -> FloatArray:
 
 def angular_rate_from_pose(t_ns: IntArray, q_wxyz: FloatArray) -> tuple[IntArray, FloatArray]:
     """Body angular rate (rad/s, shape (N−1, 3)) at midpoints of consecutive attitude samples."""
+    from scipy.spatial.transform import Rotation  # ~0.3 s to import: only when a clock is fitted
+
     r = Rotation.from_quat(q_wxyz, scalar_first=True)
     dt = np.diff(t_ns).astype(np.float64) / 1e9
     delta = (r[:-1].inv() * r[1:]).as_rotvec()
@@ -140,6 +145,15 @@ def angular_rate_from_pose(t_ns: IntArray, q_wxyz: FloatArray) -> tuple[IntArray
         w = delta / dt[:, None]
     mid = t_ns[:-1] + np.diff(t_ns) // 2
     return mid, w
+
+
+def _check_span(span_ns: int, what: str) -> None:
+    """ClockSyncError when a series spans more than ``MAX_CORRELATION_SPAN_S`` (for ``what``)."""
+    if span_ns > MAX_CORRELATION_SPAN_S * 1e9:
+        raise ClockSyncError(
+            f"stamps span {span_ns / 3.6e12:.1f} h, more than the "
+            f"{MAX_CORRELATION_SPAN_S / 3600:.0f} h {what} handles"
+        )
 
 
 def _uniform(t_ns: IntArray, values: FloatArray, t0_ns: int, dt_ns: int, n: int) -> FloatArray:
@@ -169,10 +183,25 @@ def _normalised(x: FloatArray) -> FloatArray:
     return np.asarray(np.nan_to_num(x / std if std > 0 else x), dtype=np.float64)
 
 
+def _correlate_full(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``scipy.signal.correlate(a, b, "full", method="fft")`` of two 1-D real arrays (len ≥ 2).
+
+    The same FFT steps as scipy.signal's (``fftconvolve`` of ``a`` with ``b`` reversed, padded to
+    ``next_fast_len``), so the numbers are identical (pinned by tests/test_startup_imports.py),
+    without importing scipy.signal (~1 s: it loads scipy.stats, interpolate, optimize).
+    """
+    from scipy import fft
+
+    n = len(a) + len(b) - 1
+    size = fft.next_fast_len(n, True)
+    spectrum = fft.rfft(a, size) * fft.rfft(b[::-1], size)
+    return np.asarray(fft.irfft(spectrum, size)[:n], dtype=np.float64)
+
+
 def _lag_samples(a: FloatArray, b: FloatArray, max_lag: int | None) -> tuple[float, float]:
     """Lag L (samples, sub-sample) with a[k] ≈ b[k − L], and the normalised correlation there."""
     an, bn = _normalised(a), _normalised(b)
-    corr = signal.correlate(an, bn, mode="full", method="fft")
+    corr = _correlate_full(an, bn)
     zero = len(bn) - 1
     if max_lag is None:
         lo, hi = 0, len(corr)
@@ -198,6 +227,8 @@ def fit_xcorr(
     when given); each of ``XCORR_WINDOWS`` windows is then refined within ±50 ms.
     """
     dt_ns = round(dt_s * 1e9)
+    for t_ns in (source_t_ns, ref_t_ns):
+        _check_span(int(t_ns[-1]) - int(t_ns[0]), "angular-rate correlation")
     n_src = int((source_t_ns[-1] - source_t_ns[0]) // dt_ns) + 1
     n_ref = int((ref_t_ns[-1] - ref_t_ns[0]) // dt_ns) + 1
     s = _uniform(source_t_ns, source_rate, int(source_t_ns[0]), dt_ns, n_src)
@@ -290,6 +321,7 @@ def estimate_latency(
     dt_ns = 1_000_000
     t0 = max(int(mid[0]), int(t_imu[0]))
     t1 = min(int(mid[-1]), int(t_imu[-1]))
+    _check_span(t1 - t0, "the Vicon latency estimate")
     n = int((t1 - t0) // dt_ns)
     if n < 200:
         raise ClockSyncError("pose and IMU overlap by less than 0.2 s; no latency estimate")

@@ -64,7 +64,10 @@ def _looks_like_tlog(head: bytes) -> bool:
 
 
 def detect_format(path: Path | str) -> LogFormat:
-    """The format of the log at ``path`` (file or ROS 2 bag folder); LogFormatError when unknown."""
+    """The format of the log at ``path`` (file or ROS 2 bag folder); LogFormatError when unknown.
+
+    Only regular files (symlinks to them too) and folders are opened; anything else is refused.
+    """
     path = Path(path)
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
@@ -72,6 +75,9 @@ def detect_format(path: Path | str) -> LogFormat:
         raise LogFormatError(path, "folder is not a ROS 2 bag (no metadata.yaml inside)")
     if not path.exists():
         raise LogFormatError(path, "no such file")
+    if not path.is_file():
+        # Opening a FIFO blocks until a writer appears, a device may never end: refuse both.
+        raise LogFormatError(path, "not a regular file or folder (a pipe, socket or device?)")
     try:
         with path.open("rb") as stream:
             head = stream.read(_HEAD_BYTES)

@@ -1,7 +1,8 @@
 """Frame conversions at the ingest boundary: NED/FRD (PX4, ArduPilot, MAVLink) to ENU/FLU.
 
-The project's frames (see platform.md): world ENU (x east, y north, z up), body FLU (x forward,
-y left, z up), quaternions scalar first ``(w, x, y, z)`` with ``R(q)`` mapping body to world.
+The project's frames (see docs/platform.md#frames): world ENU (x east, y north, z up), body FLU
+(x forward, y left, z up), quaternions scalar first ``(w, x, y, z)`` with ``R(q)`` mapping body
+to world.
 
 The one transform, written once:
 
@@ -18,6 +19,8 @@ points along +y, a yaw of +90°, ``q_enu_flu = (cos 45°, 0, 0, sin 45°)``.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
@@ -29,6 +32,40 @@ T_BF: FloatArray = np.diag([1.0, -1.0, -1.0])
 
 _R_NE = Rotation.from_matrix(T_NE)
 _R_BF = Rotation.from_matrix(T_BF)
+
+# |‖q‖ − 1| up to this is rounding of a unit quaternion (float32 fields give ~1e-7): left as is.
+QUATERNION_NORM_TOLERANCE = 1e-3
+# ‖q‖ below this (or not finite) is no rotation at all: it has no direction to normalise.
+ZERO_NORM = 1e-6
+
+
+class QuaternionCheck(NamedTuple):
+    """What ``check_quaternions`` repaired: rows set to NaN (no rotation), rows normalised."""
+
+    zero_norm: int
+    non_unit: int
+
+
+def check_quaternions(q_wxyz: npt.ArrayLike) -> tuple[FloatArray, QuaternionCheck]:
+    """Validate quaternion rows, shape (N, 4): zero-norm rows → NaN, non-unit rows normalised.
+
+    A row is zero-norm when ``‖q‖ < ZERO_NORM`` or its norm overflows, non-unit when
+    ``|‖q‖ − 1| > QUATERNION_NORM_TOLERANCE``; other rows (and NaN rows, dropouts) are returned
+    bit for bit. Returns the repaired copy (or the input when nothing was repaired) and the counts.
+    """
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    finite = np.all(np.isfinite(q), axis=-1)
+    with np.errstate(over="ignore"):
+        norm = np.linalg.norm(np.where(finite[..., None], q, 0.0), axis=-1)
+    zero = finite & ~(norm >= ZERO_NORM) | finite & ~np.isfinite(norm)
+    off = finite & ~zero & (np.abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE)
+    check = QuaternionCheck(int(np.count_nonzero(zero)), int(np.count_nonzero(off)))
+    if not (check.zero_norm or check.non_unit):
+        return q, check
+    out = q.copy()
+    out[zero] = np.nan
+    out[off] = q[off] / norm[off, None]
+    return out, check
 
 
 def enu_from_ned(v_ned: npt.ArrayLike) -> FloatArray:

@@ -7,10 +7,14 @@ angular-rate cross-correlation; see ``clock``) and added. The clock origin is th
 of the primary's tables; ``t = (t_ns − origin_ns) / 1e9`` is computed from int64 differences so
 simulator stamps round-trip exactly.
 
-Run identity, first found wins: the MCAP ``fahex_run`` metadata (``provenance.metadata``), the file
-name (``exp1_geo_cf0.5_run03.mcap``), a manifest next to the logs. A manifest is either
+Run identity, per file, first found wins: the MCAP ``fahex_run`` metadata (``provenance.metadata``),
+the file name (``exp1_geo_cf0.5_run03.mcap``), a manifest next to the logs. A manifest is either
 ``manifest.toml`` with ``[[run]]`` tables (``file``, ``experiment``, ``controller``, ``condition``,
 ``run``) or ``manifest.csv`` with those five columns; ``file`` matches a file name or its stem.
+Every identity must fit the grammar of ``fahex_analysis.identity``; one that does not is ignored
+with a warning naming the file (a bad manifest entry is an error). Companions that name different
+runs, or two ROS logs in one run, are refused naming both files. The identity is found at every
+load (never cached): the cache is keyed by content, and a renamed copy is another run.
 
 Cache: ``<cache_dir>/<key>/`` holds every table as Parquet plus ``provenance.json``; the key is the
 sha256 of the input files' contents, the topic map, the required tables and ``INGEST_VERSION``,
@@ -35,23 +39,24 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from fahex_analysis.errors import ConfigError, LogFormatError, MissingSignalError
+from fahex_analysis.errors import ConfigError, LogFormatError, MissingSignalError, RunIdentityError
 from fahex_analysis.flightlog import (
-    CONDITIONS,
-    CONTROLLERS,
-    EXPERIMENTS,
     REQUIRED_TABLES,
     TABLE_COLUMNS,
     FlightLog,
     Provenance,
     RunId,
 )
+from fahex_analysis.identity import log_stem, quote, run_id_from_metadata, run_id_from_name
 from fahex_analysis.ingest import clock
 from fahex_analysis.ingest.detect import ROS_FORMATS, LogFormat, detect_format
+from fahex_analysis.ingest.errtext import lost_data_note
 from fahex_analysis.ingest.timeline import clean_table
 from fahex_analysis.ingest.topics import TopicMap
+from fahex_analysis.lazytables import LazyTables, TableReader
 
-INGEST_VERSION = "1"
+# 2: the run identity is no longer cached (it depends on the file names, found at each load).
+INGEST_VERSION = "2"
 SAVED_FORMAT = "fahex-flightlog"
 SAVED_VERSION = 1
 PROVENANCE_FILE = "provenance.json"
@@ -180,6 +185,16 @@ def _provenance_json(flightlog: FlightLog) -> dict[str, Any]:
     }
 
 
+def _write_parquet(frame: pd.DataFrame, path: Path) -> None:
+    """One table as Parquet, dictionary-encoding only its non-float columns.
+
+    Float signals hardly ever repeat: pyarrow's dictionary attempt on them was ~3/4 of the write
+    time and made the files larger. The columns, values and schema read back are unchanged.
+    """
+    dictionary = [str(c) for c in frame.columns if frame[c].dtype.kind not in "fc"]
+    frame.to_parquet(path, index=False, engine="pyarrow", use_dictionary=dictionary or False)
+
+
 def save_flightlog(flightlog: FlightLog, out_dir: Path) -> Path:
     """Write ``<table>.parquet`` per table and ``provenance.json`` into ``out_dir``, atomically."""
     out_dir = Path(out_dir)
@@ -188,7 +203,7 @@ def save_flightlog(flightlog: FlightLog, out_dir: Path) -> Path:
     tmp.chmod(0o755)  # mkdtemp creates 0700; ingest outputs are for sharing
     try:
         for name, frame in flightlog.tables.items():
-            frame.to_parquet(tmp / f"{name}.parquet", index=False, engine="pyarrow")
+            _write_parquet(frame, tmp / f"{name}.parquet")
         with (tmp / PROVENANCE_FILE).open("w", encoding="utf-8") as stream:
             json.dump(_provenance_json(flightlog), stream, indent=1, sort_keys=True)
         _replace_dir(tmp, out_dir)
@@ -198,8 +213,81 @@ def save_flightlog(flightlog: FlightLog, out_dir: Path) -> Path:
     return out_dir
 
 
+def _parquet_reader(directory: Path) -> TableReader:
+    """``read(name, columns)`` of the tables saved in ``directory`` (LazyTables' reader)."""
+
+    def read(name: str, columns: Sequence[str] | None) -> pd.DataFrame:
+        path = directory / f"{name}.parquet"
+        try:
+            if columns is None:
+                return pd.read_parquet(path, engine="pyarrow")
+            import pyarrow.parquet as pq
+
+            have = set(pq.read_schema(path).names)
+            wanted = [c for c in columns if c in have]
+            return pd.read_parquet(path, engine="pyarrow", columns=wanted)
+        except (OSError, ValueError) as exc:
+            raise LogFormatError(
+                path, f"unreadable cached table ({exc}); delete {directory} or use --no-cache"
+            ) from exc
+
+    return read
+
+
+_PROVENANCE_TYPES: dict[str, type | tuple[type, ...]] = {
+    "sources": list,
+    "message_counts": dict,
+    "time_origin": (int, float),
+    "clock_offsets": dict,
+    "repairs": dict,
+    "warnings": list,
+    "metadata": dict,
+}
+
+
+def _saved_problem(meta: dict[str, Any], directory: Path) -> str | None:
+    """What makes a saved FlightLog's provenance.json or tables unusable (None when nothing).
+
+    Checks the shape of every entry and, from each Parquet footer only, that every table has
+    its canonical columns: a damaged cache entry must be rebuilt, not trusted.
+    """
+    names = meta.get("tables")
+    if not isinstance(names, list) or not all(n in TABLE_COLUMNS for n in names):
+        return f"'tables' must list known table names, got {str(names)[:80]}"
+    if not (meta.get("run") is None or isinstance(meta.get("run"), dict)):
+        return "'run' must be an object or null"
+    prov = meta.get("provenance")
+    if not isinstance(prov, dict) or not set(prov) <= set(_PROVENANCE_TYPES):
+        return "'provenance' must be an object with the Provenance fields"
+    for key, kind in _PROVENANCE_TYPES.items():
+        if key in prov and not isinstance(prov[key], kind):
+            return f"provenance '{key}' has the wrong type ({type(prov[key]).__name__})"
+    import pyarrow.parquet as pq
+
+    for name in names:
+        path = directory / f"{name}.parquet"
+        try:
+            have = set(pq.read_schema(path).names)
+        except FileNotFoundError:
+            return f"table file {path.name} missing"
+        except (OSError, ValueError) as exc:
+            return f"table file {path.name} unreadable ({exc})"
+        # A saved table may hold a subset of its declared columns (a foreign log has no
+        # controller internals), but never other columns, and always its time column.
+        known = set(TABLE_COLUMNS[name])
+        foreign = sorted(have - known - {"__index_level_0__"})
+        if foreign:
+            return f"table {name} has unknown columns {', '.join(foreign[:5])}"
+        if TABLE_COLUMNS[name][0] not in have:
+            return f"table {name} lacks its time column {TABLE_COLUMNS[name][0]}"
+    return None
+
+
 def read_saved_flightlog(directory: Path) -> FlightLog:
-    """A FlightLog written by ``save_flightlog`` (LogFormatError when the folder is not one)."""
+    """A FlightLog written by ``save_flightlog`` (LogFormatError when the folder is not one).
+
+    Its tables are a ``LazyTables``: each Parquet file is read when first used.
+    """
     directory = Path(directory)
     meta_path = directory / PROVENANCE_FILE
     try:
@@ -209,61 +297,44 @@ def read_saved_flightlog(directory: Path) -> FlightLog:
         raise LogFormatError(directory, f"not a saved FlightLog (no {PROVENANCE_FILE})") from exc
     except (OSError, json.JSONDecodeError) as exc:
         raise LogFormatError(meta_path, f"unreadable provenance ({exc})") from exc
-    if meta.get("format") != SAVED_FORMAT:
+    if not isinstance(meta, dict) or meta.get("format") != SAVED_FORMAT:
         raise LogFormatError(meta_path, f"not a {SAVED_FORMAT} provenance file")
-    tables = {}
-    for name in meta["tables"]:
-        try:
-            tables[name] = pd.read_parquet(directory / f"{name}.parquet", engine="pyarrow")
-        except (OSError, ValueError) as exc:
-            raise LogFormatError(
-                directory / f"{name}.parquet", f"unreadable table ({exc})"
-            ) from exc
-    run = None if meta["run"] is None else RunId(**meta["run"])
+    problem = _saved_problem(meta, directory)
+    if problem is not None:
+        raise LogFormatError(meta_path, problem)
+    # Tables are read when a stage asks for them (most need three of nine, a few columns of
+    # the controller's); the footers were checked above, so a damaged entry is rebuilt.
+    tables = LazyTables(meta["tables"], _parquet_reader(directory))
+    try:
+        run = None if meta["run"] is None else RunId(**meta["run"])
+    except (TypeError, RunIdentityError) as exc:
+        raise LogFormatError(meta_path, f"invalid run identity ({exc})") from exc
     return FlightLog(tables=tables, run=run, provenance=Provenance(**meta["provenance"]))
 
 
 # --------------------------------------------------------------------------- run identity
 
 
-def _run_from_metadata(metadata: dict[str, str]) -> RunId | None:
-    for prefix in ("", "fahex_run.", "fahex_run/"):
-        keys = [prefix + k for k in ("experiment", "controller", "condition", "run")]
-        if all(k in metadata for k in keys):
-            try:
-                return RunId(
-                    metadata[keys[0]], metadata[keys[1]], metadata[keys[2]], int(metadata[keys[3]])
-                )
-            except ValueError:
-                return None
-    return None
-
-
 def _validated_run(entry: dict[str, Any], where: Path) -> RunId:
     try:
-        run = RunId(
-            str(entry["experiment"]),
-            str(entry["controller"]),
-            str(entry["condition"]),
-            int(entry["run"]),
+        return RunId.parse(
+            entry.get("experiment"),
+            entry.get("controller"),
+            entry.get("condition"),
+            entry.get("run"),
         )
-    except (KeyError, ValueError, TypeError) as exc:
+    except RunIdentityError as exc:
+        # A manifest is the user's own file: a bad entry is an error to fix, not a warning.
         raise ConfigError(
-            f"{where}: entry {entry!r} needs experiment, controller, condition and an integer run"
+            f"{where}: entry for {quote(entry.get('file'))}: {exc} (needs experiment, controller, "
+            "condition and a run number ≥ 1)"
         ) from exc
-    if (
-        run.experiment not in EXPERIMENTS
-        or run.controller not in CONTROLLERS
-        or run.condition not in CONDITIONS[run.experiment]
-    ):
-        raise ConfigError(f"{where}: {run.stem} is not a known experiment/controller/condition")
-    return run
 
 
 def run_from_manifest(path: Path) -> RunId | None:
     """Run identity of ``path`` from ``manifest.toml``/``manifest.csv`` in its folder, if listed."""
     folder = path.parent
-    names = {path.name, path.stem}
+    names = {path.name, log_stem(path)}
     toml_path, csv_path = folder / "manifest.toml", folder / "manifest.csv"
     entries: list[dict[str, Any]] = []
     where = toml_path
@@ -287,33 +358,75 @@ def run_from_manifest(path: Path) -> RunId | None:
     return None
 
 
-def identify_run(paths: Sequence[Path], metadata: dict[str, str]) -> RunId | None:
-    """Run identity: MCAP ``fahex_run`` metadata, then file names, then a manifest."""
-    run = _run_from_metadata(metadata)
-    if run is not None:
-        return run
+def _file_identity(
+    path: Path, metadata: dict[str, str] | None, provenance: Provenance
+) -> RunId | None:
+    """One file's identity: its ``fahex_run`` metadata, else its name, else a manifest entry.
+
+    An identity that breaks the grammar is ignored with a warning naming the file (the next
+    source is tried). Metadata that disagrees with a run-shaped file name wins, with a warning.
+    """
+    from_meta: RunId | None = None
+    if metadata is not None:
+        try:
+            from_meta = run_id_from_metadata(metadata)
+        except RunIdentityError as exc:
+            provenance.warn(f"{path}: fahex_run metadata identity ignored: {exc}")
+    try:
+        from_name = run_id_from_name(path)
+    except RunIdentityError as exc:
+        from_name = None
+        provenance.warn(f"{path}: file name identity ignored: {exc}")
+    if from_meta is not None:
+        if from_name is not None and from_name != from_meta:
+            provenance.warn(
+                f"{path}: named {from_name.stem} but its fahex_run metadata says "
+                f"{from_meta.stem}; using the metadata"
+            )
+        return from_meta
+    return from_name if from_name is not None else run_from_manifest(path)
+
+
+def identify_run(
+    paths: Sequence[Path],
+    metadata: dict[str, str],
+    provenance: Provenance | None = None,
+    *,
+    metadata_of: Path | None = None,
+) -> RunId | None:
+    """Run identity of one run's files; RunIdentityError when two files name different runs.
+
+    Each file is identified on its own (``_file_identity``; ``metadata`` is the ``fahex_run``
+    record of ``metadata_of``, the run's ROS log, default the first file); companions that
+    name different runs are refused, naming both files. Warnings go to ``provenance``.
+    """
+    provenance = provenance if provenance is not None else Provenance()
+    owner = metadata_of if metadata_of is not None else (paths[0] if paths else None)
+    found: list[tuple[Path, RunId]] = []
     for path in paths:
-        run = RunId.try_from_path(path)
+        run = _file_identity(path, metadata if path == owner else None, provenance)
         if run is not None:
-            return run
-    for path in paths:
-        run = run_from_manifest(path)
-        if run is not None:
-            return run
-    return None
+            found.append((path, run))
+    for path, run in found[1:]:
+        if run != found[0][1]:
+            raise RunIdentityError(
+                f"{found[0][0]} is run {found[0][1].stem} but its companion {path} is "
+                f"{run.stem}: rename one, or ingest them separately"
+            )
+    return found[0][1] if found else None
 
 
 # --------------------------------------------------------------------------- merging
 
 
 def _clean_each(
-    tables: dict[str, pd.DataFrame],
+    tables: dict[str, pd.DataFrame], source: str = ""
 ) -> dict[str, tuple[pd.DataFrame, Provenance]]:
     """Clean every table, each with its own provenance so dropped tables leave no counts."""
     out = {}
     for name, frame in tables.items():
         scratch = Provenance()
-        out[name] = (clean_table(name, frame, scratch), scratch)
+        out[name] = (clean_table(name, frame, scratch, source), scratch)
     return out
 
 
@@ -391,7 +504,7 @@ def _ingest(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[s
         for topic, n in read_prov.message_counts.items():
             provenance.message_counts[topic] = provenance.message_counts.get(topic, 0) + n
         _absorb(provenance, read_prov)
-        cleaned = _clean_each(raw)
+        cleaned = _clean_each(raw, source.path.name)
         tables = {k: v[0] for k, v in cleaned.items()}
         if source is not primary:
             same_clock = (source.format in ROS_FORMATS) == (primary.format in ROS_FORMATS)
@@ -432,23 +545,69 @@ def _ingest(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[s
         if name in present:
             continue
         if name in required:
-            raise MissingSignalError(primary.path, name, present)
+            raise MissingSignalError(
+                primary.path, name, present, cause=lost_data_note(provenance.repairs)
+            )
         provenance.warn(f"no '{name}' signal in {', '.join(s.path.name for s in sources)}")
     tables = {name: _finish_table(name, merged[name], origin_ns) for name in present}
-    run = identify_run([s.path for s in sources], provenance.metadata)
-    if run is None:
-        provenance.warn("run identity unknown (no fahex_run metadata, file name or manifest)")
-    return FlightLog(tables=tables, run=run, provenance=provenance)
+    # No identity here: it depends on the file names, and this result is cached by content.
+    return FlightLog(tables=tables, run=None, provenance=provenance)
+
+
+def _check_companions(sources: Sequence[Source]) -> None:
+    """One run is at most one ROS log plus flight-controller logs; refuse two ROS logs."""
+    ros = [s.path for s in sources if s.format in ROS_FORMATS]
+    if len(ros) > 1:
+        raise LogFormatError(
+            ros[1],
+            f"a second ROS log for the run of {ros[0]}; one run is one ROS log plus "
+            "flight-controller logs (tlog, DataFlash, ULog): rename or move one of them",
+        )
+
+
+def _identified(flightlog: FlightLog, sources: Sequence[Source]) -> FlightLog:
+    """``flightlog`` with the run identity of ``sources`` (found anew at every load)."""
+    ros = next((s.path for s in sources if s.format in ROS_FORMATS), None)
+    paths = [s.path for s in sources]
+    flightlog.run = identify_run(
+        paths, flightlog.provenance.metadata, flightlog.provenance, metadata_of=ros
+    )
+    if flightlog.run is None:
+        flightlog.provenance.warn(
+            "run identity unknown (no valid fahex_run metadata, run name or manifest entry)"
+        )
+    return flightlog
 
 
 def group_by_run(paths: Sequence[Path]) -> dict[str, list[Path]]:
-    """Files of one run share a stem (``run01.mcap`` + ``run01.tlog``): grouped, in given order."""
+    """Files of one run sit in one folder and share a stem (``d/run01.mcap`` + ``d/run01.tlog``).
+
+    Keys are ``<folder>/<stem>`` as given (so ``monday/run01.mcap`` and ``tuesday/run01.mcap``
+    are two runs); groups and their files keep the given order; a file given twice counts once.
+    Whether the files of a group may form one run (one ROS log at most) is checked at load.
+    """
     groups: dict[str, list[Path]] = {}
+    labels: dict[tuple[Path, str], str] = {}
+    seen: set[Path] = set()
     for path in paths:
         path = Path(path)
-        stem = path.name if path.is_dir() else path.stem
-        groups.setdefault(stem, []).append(path)
+        real = path.resolve()
+        if real in seen:
+            continue
+        seen.add(real)
+        stem = log_stem(path)
+        # The resolved folder: ``a/run01.mcap`` and ``./a/run01.tlog`` are companions.
+        label = labels.setdefault((path.parent.resolve(), stem), str(path.parent / stem))
+        groups.setdefault(label, []).append(path)
     return groups
+
+
+def _is_file(path: Path) -> bool:
+    # Path.is_file raises on EACCES (an unreadable cache folder): treat that as a miss.
+    try:
+        return path.is_file()
+    except OSError:
+        return False
 
 
 def load_flightlog(
@@ -473,25 +632,29 @@ def load_flightlog(
     cache_dir = Path(cache_dir) if cache_dir is not None else None
     required = tuple(required)
     sources = [_source(p) for p in path_list]
+    _check_companions(sources)
     entry: Path | None = None
+    damaged: str | None = None
     if use_cache:
         entry = (cache_dir if cache_dir is not None else default_cache_dir()) / cache_key(
             sources, topic_map, required
         )
-        if (entry / PROVENANCE_FILE).is_file():
+        if _is_file(entry / PROVENANCE_FILE):
             try:
                 cached = read_saved_flightlog(entry)
-            except LogFormatError:
-                cached = None  # a damaged entry is rebuilt below
+            except LogFormatError as exc:
+                cached, damaged = None, str(exc)  # rebuilt below, with a warning
             if cached is not None:
                 # Same contents, maybe other paths: report where the logs are now.
                 cached.provenance.sources = [s.record() for s in sources]
-                return cached
+                return _identified(cached, sources)
     flightlog = _ingest(sources, topic_map, required)
     if entry is not None:
-        entry.parent.mkdir(parents=True, exist_ok=True)
-        try:
+        try:  # the cache is optional: an unwritable one costs a warning, not the run
+            entry.parent.mkdir(parents=True, exist_ok=True)
             save_flightlog(flightlog, entry)
         except OSError as exc:
             flightlog.provenance.warn(f"cache not written ({exc})")
-    return flightlog
+    if damaged is not None:  # after saving: the rebuilt entry itself is sound
+        flightlog.provenance.warn(f"damaged cache entry rebuilt: {damaged}")
+    return _identified(flightlog, sources)

@@ -21,6 +21,12 @@ Tables produced when the log has the signal:
 
 ESC_TELEMETRY has no stamp of its own: its flight-controller time is the last stamped message's
 time plus the recorder time elapsed since (counted as ``esc.stamp_from_log_time``).
+
+Damage is counted, not fatal: a message stamp that cannot be a time (an unsigned wrap-around, a
+flipped high bit) is missing — placed at log time in a tlog (``<table>.stamp_out_of_range`` and
+``<table>.stamp_from_log_time``), dropped from a DataFlash table (``<table>.stamp_out_of_range``);
+a tlog record whose recorder stamp is out of range is skipped (``tlog.bad_recorder_stamps``).
+Whatever pymavlink raises on bytes it cannot parse becomes a LogFormatError naming the file.
 """
 
 from __future__ import annotations
@@ -42,6 +48,12 @@ from fahex_analysis.ingest.frames import (
     q_enu_flu_from_ned_frd,
     q_wxyz_from_euler_ned,
 )
+from fahex_analysis.ingest.timeline import (
+    MAX_STAMP_NS,
+    NO_STAMP,
+    checked_quaternions,
+    drop_unstamped,
+)
 from fahex_analysis.units import rpm_to_rad_s
 
 # Unit conversions of SCALED_IMU/RAW_IMU (ArduPilot's send_raw_imu uses the same scaling).
@@ -54,6 +66,22 @@ _POSE_PRIORITY = ("ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE")
 _ATT_PRIORITY = ("ATTITUDE_QUATERNION", "ATTITUDE")
 _ESC_TYPES = ("ESC_TELEMETRY_1_TO_4", "ESC_TELEMETRY_5_TO_8")
 _GCS_SYSTEM = 255  # ground-station traffic recorded in the same tlog
+_NS_PER_US, _NS_PER_MS = 1000, 1_000_000
+
+
+def _parser_error(path: Path, exc: Exception) -> LogFormatError:
+    """The one-line error for an exception pymavlink raised while parsing ``path``."""
+    text = " ".join(str(exc).split())[:200]
+    return LogFormatError(path, f"pymavlink cannot parse it ({type(exc).__name__}: {text})")
+
+
+def _stamp(value: Any, ns_per_unit: int) -> int:
+    """One message stamp in ns; ``NO_STAMP`` when it is not a time (out of range, not a number)."""
+    try:
+        raw = int(value)
+    except (TypeError, ValueError, OverflowError):  # a NaN or text where a stamp belongs
+        return NO_STAMP
+    return raw * ns_per_unit if 0 <= raw <= MAX_STAMP_NS // ns_per_unit else NO_STAMP
 
 
 def _ensure_mavlink2_dialect() -> Any:
@@ -204,16 +232,23 @@ def read_tlog(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame]:
     rows: dict[str, list[tuple[Any, ...]]] = defaultdict(list)
     # (recorder ns, flight-controller ns) of stamped messages, for messages without a stamp.
     pairs: list[tuple[int, int]] = []
+    bad_recorder_stamps = 0
     try:
         while True:
-            msg = conn.recv_msg()
+            try:
+                msg = conn.recv_msg()
+            except Exception as exc:  # pymavlink raises bare Exception/struct.error on bad bytes
+                raise _parser_error(path, exc) from exc
             if msg is None:
                 break
             kind = msg.get_type()
             counts[kind] += 1
             if kind == "BAD_DATA":
                 continue
-            recv_ns = round(msg._timestamp * 1e6) * 1000
+            recv_ns = _stamp(round(msg._timestamp * 1e6), _NS_PER_US)
+            if recv_ns == NO_STAMP:
+                bad_recorder_stamps += 1
+                continue
             if msg.get_srcSystem() == _GCS_SYSTEM and kind != "TIMESYNC":
                 continue
             fc_ns = _tlog_row(kind, msg, recv_ns, rows)
@@ -228,6 +263,12 @@ def read_tlog(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame]:
     if counts["BAD_DATA"]:
         provenance.count("tlog.bad_data", counts["BAD_DATA"])
         provenance.warn(f"{path.name}: {counts['BAD_DATA']} undecodable MAVLink frames skipped")
+    if bad_recorder_stamps:
+        provenance.count("tlog.bad_recorder_stamps", bad_recorder_stamps)
+        provenance.warn(
+            f"{path.name}: {bad_recorder_stamps} records with an out-of-range recorder stamp "
+            "skipped"
+        )
     for kind, n in counts.items():
         if kind != "BAD_DATA":
             provenance.message_counts[kind] = provenance.message_counts.get(kind, 0) + n
@@ -240,23 +281,23 @@ def _tlog_row(
     """Append the row of one message; return its flight-controller ns when it has a stamp."""
     if kind == "HIGHRES_IMU" or kind in ("SCALED_IMU", "RAW_IMU", "SCALED_IMU2", "SCALED_IMU3"):
         if kind == "HIGHRES_IMU" or kind == "RAW_IMU":
-            t = int(msg.time_usec) * 1000
+            t = _stamp(msg.time_usec, _NS_PER_US)
         else:
-            t = int(msg.time_boot_ms) * 1_000_000
+            t = _stamp(msg.time_boot_ms, _NS_PER_MS)
         rows[kind].append(
             (t, recv_ns, msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro)
         )
         return t
     if kind == "ATT_POS_MOCAP":
-        t = int(msg.time_usec) * 1000
+        t = _stamp(msg.time_usec, _NS_PER_US)
         rows[kind].append((t, recv_ns, msg.x, msg.y, msg.z, *msg.q))
         return t
     if kind == "VISION_POSITION_ESTIMATE":
-        t = int(msg.usec) * 1000
+        t = _stamp(msg.usec, _NS_PER_US)
         rows[kind].append((t, recv_ns, msg.x, msg.y, msg.z, msg.roll, msg.pitch, msg.yaw))
         return t
     if kind == "ATTITUDE_QUATERNION":
-        t = int(msg.time_boot_ms) * 1_000_000
+        t = _stamp(msg.time_boot_ms, _NS_PER_MS)
         rows[kind].append(
             (
                 t,
@@ -272,13 +313,13 @@ def _tlog_row(
         )
         return t
     if kind == "ATTITUDE":
-        t = int(msg.time_boot_ms) * 1_000_000
+        t = _stamp(msg.time_boot_ms, _NS_PER_MS)
         rows[kind].append(
             (t, recv_ns, msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
         )
         return t
     if kind == "LOCAL_POSITION_NED":
-        t = int(msg.time_boot_ms) * 1_000_000
+        t = _stamp(msg.time_boot_ms, _NS_PER_MS)
         rows[kind].append((t, recv_ns, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
         return t
     if kind in _ESC_TYPES:
@@ -295,7 +336,7 @@ def _tlog_row(
         return None
     if kind == "SERVO_OUTPUT_RAW":
         if int(msg.port) == 0:
-            t = int(msg.time_usec) * 1000
+            t = _stamp(msg.time_usec, _NS_PER_US)
             rows[kind].append((t, recv_ns, *(getattr(msg, f"servo{k}_raw") for k in range(1, 17))))
             return t
         return None
@@ -308,8 +349,12 @@ def _tlog_row(
 def _stamps(
     kind: str, block: np.ndarray, pairs: np.ndarray, provenance: Provenance, table: str
 ) -> np.ndarray:
-    """Own stamps of rows (column 0), zero stamps replaced from recorder time (column 1)."""
+    """Own stamps of rows (column 0), zero or out-of-range ones replaced from recorder time."""
     t = block[:, 0].astype(np.int64)
+    wild = int(np.count_nonzero(t == NO_STAMP))
+    if wild:
+        provenance.count(f"{table}.stamp_out_of_range", wild)
+        provenance.warn(f"{table}: {wild} {kind} stamps out of range, taken as missing")
     zero = t <= 0
     if np.any(zero):
         if len(pairs):
@@ -349,7 +394,8 @@ def _tlog_tables(
         ints = np.array([r[:2] for r in rows[pose_kind]], dtype=np.int64)
         t = _stamps(pose_kind, ints, pairs, provenance, "pose")
         if pose_kind == "ATT_POS_MOCAP":
-            q = block[:, 3:7]
+            # Checked before the frame conversion, which would normalise without a count.
+            q = checked_quaternions("pose", block[:, 3:7], provenance, path.name)
         else:
             q = q_wxyz_from_euler_ned(block[:, 3], block[:, 4], block[:, 5])
         tables["pose"] = _pose_table(t, block[:, 0:3], q)
@@ -367,7 +413,8 @@ def _tlog_tables(
         ints = np.array([r[:2] for r in rows[att_kind]], dtype=np.int64)
         t = _stamps(att_kind, ints, pairs, provenance, "state")
         if att_kind == "ATTITUDE_QUATERNION":
-            q, w = block[:, 0:4], block[:, 4:7]
+            q = checked_quaternions("state", block[:, 0:4], provenance, path.name)
+            w = block[:, 4:7]
         else:
             q, w = q_wxyz_from_euler_ned(block[:, 0], block[:, 1], block[:, 2]), block[:, 3:6]
         tables["state"] = _state_table(t, q, w, position)
@@ -422,9 +469,9 @@ def _tlog_tables(
 def _df_time_ns(fields: dict[str, Any]) -> int:
     """Message time in ns from a DataFlash message's TimeUS (newer) or TimeMS (older) field."""
     if "TimeUS" in fields:
-        return int(fields["TimeUS"]) * 1000
+        return _stamp(fields["TimeUS"], _NS_PER_US)
     if "TimeMS" in fields:
-        return int(fields["TimeMS"]) * 1_000_000
+        return _stamp(fields["TimeMS"], _NS_PER_MS)
     return 0
 
 
@@ -435,8 +482,10 @@ def read_dataflash(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame
 
     try:
         reader = DFReader.DFReader_binary(str(path), zero_time_base=False)
-    except (OSError, ValueError, IndexError, KeyError) as exc:
-        raise LogFormatError(path, f"not a readable DataFlash log ({exc})") from exc
+    except OSError as exc:
+        raise LogFormatError(path, f"cannot be opened ({exc.strerror})") from exc
+    except Exception as exc:  # DFReader raises bare Exception (e.g. a damaged FMT record)
+        raise _parser_error(path, exc) from exc
     names: dict[int, str] = {i: f.name for i, f in reader.formats.items()}
     counts = {names[i]: int(c) for i, c in enumerate(reader.counts) if c and i in names}
     if not any(n != "FMT" and n != "FMTU" for n in counts):
@@ -453,22 +502,35 @@ def read_dataflash(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame
     rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
     if wanted:
         while True:
-            msg = reader.recv_match(type=wanted)
-            if msg is None:
+            try:
+                msg = reader.recv_match(type=wanted)
+                fields = None if msg is None else msg.to_dict()
+            except Exception as exc:  # DFReader's parsing raises bare Exception on bad bytes
+                raise _parser_error(path, exc) from exc
+            if msg is None or fields is None:
                 break
-            rows[msg.get_type()].append(msg.to_dict())
-    return _dataflash_tables(path, rows, provenance)
+            rows[msg.get_type()].append(fields)
+    tables = _dataflash_tables(path, rows, provenance)
+    return {name: drop_unstamped(name, f, provenance, path.name) for name, f in tables.items()}
+
+
+def _number(value: Any) -> float:
+    """A DataFlash field as float; NaN when a damaged FMT record made it text or bytes."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return float("nan")
 
 
 def _column(entries: list[dict[str, Any]], key: str) -> np.ndarray:
-    return np.array([e.get(key, np.nan) for e in entries], dtype=np.float64)
+    return np.array([_number(e.get(key, np.nan)) for e in entries], dtype=np.float64)
 
 
 def _dataflash_tables(
     path: Path, rows: dict[str, list[dict[str, Any]]], provenance: Provenance
 ) -> dict[str, pd.DataFrame]:
     tables: dict[str, pd.DataFrame] = {}
-    imu = [e for e in rows.get("IMU", []) if int(e.get("I", 0)) == 0]
+    imu = [e for e in rows.get("IMU", []) if _number(e.get("I", 0)) == 0]
     if imu:
         t = np.array([_df_time_ns(e) for e in imu], dtype=np.int64)
         acc = np.stack([_column(imu, k) for k in ("AccX", "AccY", "AccZ")], axis=1)
@@ -493,20 +555,29 @@ def _dataflash_tables(
         tables["state"] = _state_table(t, q, np.full((len(att), 3), np.nan), None)
 
     esc_rows: list[tuple[int, int, float, float, float, float]] = []
+    bad_instance = 0
     for kind, entries in rows.items():
         if kind == "ESC" or (kind.startswith("ESC") and kind[3:].isdigit()):
             for e in entries:
-                rotor = int(e.get("Instance", 0)) + 1 if kind == "ESC" else int(kind[3:])
+                instance = _number(e.get("Instance", 0)) if kind == "ESC" else int(kind[3:]) - 1
+                if not (0 <= instance < 256 and instance == int(instance)):
+                    bad_instance += 1  # NaN or a fraction: a damaged FMT record
+                    continue
                 esc_rows.append(
                     (
                         _df_time_ns(e),
-                        rotor,
-                        float(e.get("RPM", np.nan)),
-                        float(e.get("Volt", np.nan)),
-                        float(e.get("Curr", np.nan)),
-                        float(e.get("Temp", np.nan)),
+                        int(instance) + 1,
+                        _number(e.get("RPM", np.nan)),
+                        _number(e.get("Volt", np.nan)),
+                        _number(e.get("Curr", np.nan)),
+                        _number(e.get("Temp", np.nan)),
                     )
                 )
+    if bad_instance:
+        provenance.count("esc.bad_instance", bad_instance)
+        provenance.warn(
+            f"{path.name}: {bad_instance} ESC messages without a valid instance skipped"
+        )
     if esc_rows:
         tables["esc"] = _esc_table(esc_rows)
 

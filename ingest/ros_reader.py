@@ -15,21 +15,28 @@ table's converter reads; other topics keep their payloads for rosbags, one messa
 with types registered from the same embedded schema. Without a valid summary (recorder died,
 file cut) the walker scans records sequentially and recovers every complete message, including
 those at the start of a cut chunk. Chunks failing their CRC are skipped; the message index
-records after them say how many messages were lost.
+records after them say how many messages were lost. Every chunk is inflated within the limits of
+``inflate`` (declared size capped, output bounded by it; ``docs/logs.md#damage``).
+
+ROS 1 bags and ROS 2 bag folders are read by rosbags, after ``bag1_scan`` has walked a ROS 1
+bag's record headers (chunk sizes checked, rosbags' decompressors bounded) or every chunk of a
+ROS 2 bag's MCAP storage has been inflated within the limits. A ROS 1 bag without a usable index
+(recorder died, file cut) is read chunk by chunk from the start instead, as ``rosbag reindex``
+does.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import struct
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
-import lz4.frame
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
@@ -38,11 +45,13 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, ChunkIndex, Metadata, MetadataIndex, Schema
 from numpy.lib.stride_tricks import sliding_window_view
-from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from fahex_analysis.errors import FahexError, LogFormatError, MissingSignalError
 from fahex_analysis.flightlog import REQUIRED_TABLES, TABLE_COLUMNS, Provenance
+from fahex_analysis.ingest import bag1_scan
+from fahex_analysis.ingest.errtext import lost_data_note, one_line
+from fahex_analysis.ingest.inflate import chunk_limit_problem, inflate
 from fahex_analysis.ingest.topics import ACCEPTED_TYPES, NOT_BY_TYPE, TopicMap
 from fahex_analysis.logformat.cdr import FixedLayout, NotFixedLayout, layout_from_payload
 from fahex_analysis.logformat.messages import MSG_DEFINITIONS, parse_schema
@@ -54,6 +63,9 @@ from fahex_analysis.logformat.tables import (
     sample_times_ns,
     uses_field,
 )
+
+if TYPE_CHECKING:  # rosbags' reader stack (~0.1 s) loads only for ROS 1/2 bags, not for MCAP
+    from rosbags.highlevel import AnyReader
 
 MAGIC = b"\x89MCAP0\r\n"
 ROSBAG1_MAGIC = b"#ROSBAG V2.0"
@@ -81,7 +93,6 @@ _DATA_ERRORS: tuple[type[BaseException], ...] = (
 _PARTIAL_ERRORS: tuple[type[BaseException], ...] = (*_DATA_ERRORS, EOFError)
 # Topic-name hints that a pose comes from motion capture, preferred when searching by type.
 _MOCAP_HINTS = ("vrpn", "mocap", "vicon", "optitrack", "vision", "qualisys")
-_MAX_CHUNK = 1 << 31  # refuse to inflate a chunk that claims more than 2 GiB (corrupt header)
 
 # What a channel's messages are gathered for: "raw" keeps payloads (bags, scans, per-message
 # decoding), "bulk" fills a _Bulk, "count" only counts them (topics feeding no table), "skip"
@@ -191,7 +202,9 @@ def read_ros_log(
     except OSError as exc:
         raise LogFormatError(path, f"cannot read: {exc.strerror or exc}") from exc
     except _DATA_ERRORS as exc:
-        raise LogFormatError(path, f"unreadable ROS log ({type(exc).__name__}: {exc})") from exc
+        raise LogFormatError(
+            path, f"unreadable ROS log ({type(exc).__name__}: {one_line(exc)})"
+        ) from exc
 
 
 def _is_mcap(path: Path) -> bool:
@@ -206,13 +219,13 @@ def _is_mcap(path: Path) -> bool:
 
 def _read_channels(path: Path, provenance: Provenance) -> list[_Channel]:
     if path.is_dir():
-        return _read_bag(path, provenance)
+        return _read_bag2(path, provenance)
     with open(path, "rb") as fh:
         head = fh.read(16)
     if head.startswith(ROSBAG1_MAGIC):
-        return _read_bag(path, provenance)
+        return _read_bag1(path, provenance)
     if path.suffix in (".db3", ".mcap", ".yaml") and (path.parent / "metadata.yaml").exists():
-        return _read_bag(path.parent, provenance)
+        return _read_bag2(path.parent, provenance)
     raise LogFormatError(path, "not an MCAP file, ROS 1 bag or ROS 2 bag folder (unknown magic)")
 
 
@@ -267,8 +280,12 @@ class _McapWalker:
 
     def read_at(self, offset: int, length: int) -> bytes:
         """``length`` bytes at ``offset`` (fewer at the end of the file)."""
+        # Clamped to the file: a length field of a damaged index must not size an allocation.
+        length = min(length, self.size - offset)
+        if offset < 0 or length <= 0:
+            return b""
         self.fh.seek(offset)
-        return self.fh.read(max(0, length))
+        return self.fh.read(length)
 
     def open(self) -> list[_Channel]:
         """Every declared channel; message counts from the indexes, or messages already read."""
@@ -452,7 +469,9 @@ class _McapWalker:
                 op, start, stop = _record(data, 0, len(data))
                 if op != _OP_CHUNK:
                     raise ValueError(f"no chunk at byte {pos}")
-                inner = self._inflate(data, start, stop)
+                inner = self._inflate(data, start, stop, pos, index.uncompressed_size)
+            except FahexError:
+                raise
             except _DATA_ERRORS as exc:
                 if not self.quiet:
                     self._lost_chunk(pos, exc, lost)
@@ -464,6 +483,7 @@ class _McapWalker:
                 if offsets.max() + _MESSAGE_HEAD > len(inner):
                     offsets = None
             self._gather_chunk(inner, offsets, pos)
+            del inner  # one chunk inflated at a time
 
     # -- sequential scan -----------------------------------------------------------------------
 
@@ -509,15 +529,20 @@ class _McapWalker:
             try:
                 if op == _OP_CHUNK:
                     try:
-                        inner = self._inflate(data, start, stop)
+                        inner = self._inflate(data, start, stop, pos)
+                    except FahexError:
+                        raise
                     except _DATA_ERRORS as exc:
                         lost, lost_count = (pos, exc), 0
                     else:
                         self._gather_chunk(inner, None, pos)
+                        del inner  # one chunk inflated at a time
                 elif op == _OP_MESSAGE:
                     loose.append(pos)
                 elif op != _OP_MESSAGE_INDEX:
                     self._take(op, data, start, stop)
+            except FahexError:
+                raise
             except _DATA_ERRORS as exc:
                 self.provenance.warn(f"{self.path.name}: bad record at byte {pos} skipped ({exc})")
             pos = stop
@@ -533,21 +558,19 @@ class _McapWalker:
             stream = _stream(data, start, stop)
             _t0, _t1, size, _crc = (stream.read8(), stream.read8(), stream.read8(), stream.read4())
             compression = stream.read(stream.read4()).decode()
-            stream.read8()
+            compressed = stream.read8()
             body = data[start + stream.count : stop]
-            if compression == "zstd":
-                inner = zstandard.ZstdDecompressor().decompressobj().decompress(body)
-            elif compression == "lz4":
-                inner = lz4.frame.LZ4FrameDecompressor().decompress(body)
-            elif compression == "":
-                inner = body
-            else:
-                raise ValueError(f"unknown compression {compression!r}")
+            self._check_limit(pos, compression, size, compressed)
+            # Bounded by the declared size: the cut stream's decodable start, never more.
+            inner = inflate(compression, body, size, partial=True)
+        except FahexError:
+            raise
         except _PARTIAL_ERRORS as exc:
             self.provenance.warn(
                 f"{self.path.name}: file cut inside a chunk at byte {pos}; "
-                f"nothing recovered ({exc})"
+                f"nothing recovered ({one_line(exc)})"
             )
+            self.provenance.count("mcap.truncated_chunk", 1)
             return
         recovered, used = self._gather_chunk(inner, None, pos, partial=True)
         lost = "an unknown number of"
@@ -561,25 +584,35 @@ class _McapWalker:
 
     # -- chunks ----------------------------------------------------------------------------------
 
-    def _inflate(self, data: bytes, start: int, stop: int) -> bytes:
+    def _inflate(
+        self, data: bytes, start: int, stop: int, pos: int, indexed_size: int | None = None
+    ) -> bytes:
+        """The records inside the chunk record ``data[start:stop]`` (at file byte ``pos``).
+
+        ValueError when the chunk is damaged (skipped by the callers); LogFormatError when it
+        declares more than ``inflate.chunk_limit_problem`` allows (the file is refused).
+        """
         chunk = Chunk.read(_stream(data, start, stop))
-        if chunk.uncompressed_size > _MAX_CHUNK:
-            raise ValueError(f"chunk claims {chunk.uncompressed_size} bytes")
-        if chunk.compression == "zstd":
-            inner = zstandard.ZstdDecompressor().decompress(
-                chunk.data, max_output_size=chunk.uncompressed_size
+        if indexed_size is not None and chunk.uncompressed_size != indexed_size:
+            # Header and chunk index disagree: a damaged header, not a bomb; skip the chunk.
+            raise ValueError(
+                f"chunk header says {chunk.uncompressed_size} bytes, its index {indexed_size}"
             )
-        elif chunk.compression == "lz4":
-            inner = lz4.frame.decompress(chunk.data)
-        elif chunk.compression == "":
-            inner = chunk.data
-        else:
-            raise LogFormatError(self.path, f"unknown chunk compression {chunk.compression!r}")
+        self._check_limit(pos, chunk.compression, chunk.uncompressed_size, len(chunk.data))
+        inner = inflate(chunk.compression, chunk.data, chunk.uncompressed_size)
         if len(inner) != chunk.uncompressed_size:
             raise ValueError("chunk size differs from its header")
         if chunk.uncompressed_crc and zlib.crc32(inner) != chunk.uncompressed_crc:
             raise ValueError("CRC mismatch")
-        return bytes(inner)
+        return inner
+
+    def _check_limit(self, pos: int, compression: str, declared: int, compressed: int) -> None:
+        """Refuse the file when a chunk declares more than the inflation limits allow."""
+        if compression not in ("zstd", "lz4", ""):
+            raise ValueError(f"unknown chunk compression {compression!r}")
+        problem = chunk_limit_problem(declared, compressed) if compression else None
+        if problem is not None:
+            raise LogFormatError(self.path, f"MCAP chunk at byte {pos} {problem}")
 
     def _lost_chunk(self, pos: int, exc: BaseException, lost: int | None) -> None:
         what = f"{lost} messages" if lost is not None else "an unknown number of messages"
@@ -745,14 +778,158 @@ def _default_typestore() -> Any:
     return store
 
 
-def _read_bag(path: Path, provenance: Provenance) -> list[_Channel]:
+def _read_bag1(path: Path, provenance: Provenance) -> list[_Channel]:
+    """A ROS 1 bag: rosbags through its index when complete, else a sequential chunk scan."""
+    with open(path, "rb") as fh:
+        layout = bag1_scan.read_layout(path, fh)  # refuses chunks past the inflation limits
+        if not layout.indexed:
+            return _scan_bag1(path, fh, layout, provenance)
+    return _read_bag(path, provenance, layout)
+
+
+def _read_bag2(path: Path, provenance: Provenance) -> list[_Channel]:
+    """A ROS 2 bag folder through rosbags, its MCAP storage files' chunks checked first."""
+    for member in sorted(path.iterdir()):
+        if member.suffix == ".mcap" and member.is_file():
+            _check_mcap_chunks(member)
+    return _read_bag(path, provenance)
+
+
+def _check_mcap_chunks(path: Path) -> None:
+    """Inflate every chunk of an MCAP within its limits, refusing the file on a bad one.
+
+    rosbags inflates a chunk with no output limit, so a ROS 2 bag's MCAP storage is proven
+    bounded here first (zstd and lz4 inflate at ~1 GB/s; a bag's own logs are small).
+    """
+    with open(path, "rb") as fh:
+        walker = _McapWalker(path, fh, Provenance())
+        pos = len(MAGIC)
+        while pos + 9 <= walker.size:
+            head = walker.read_at(pos, 9)
+            op = head[0]
+            (length,) = struct.unpack_from("<Q", head, 1)
+            if op == 0 or op > _OP_MAX or op in (_OP_FOOTER, _OP_DATA_END):
+                return
+            if op == _OP_CHUNK:
+                data = walker.read_at(pos, 9 + length)
+                if len(data) < 9 + length:
+                    return  # cut inside the chunk: rosbags refuses the file itself
+                try:
+                    walker._inflate(data, 9, len(data), pos)
+                except FahexError:
+                    raise
+                except _DATA_ERRORS as exc:
+                    raise LogFormatError(
+                        path, f"MCAP chunk at byte {pos} unreadable ({one_line(exc)})"
+                    ) from exc
+                del data
+            pos += 9 + length
+
+
+def _bound_chunks(reader: AnyReader, layout: bag1_scan.BagLayout) -> bool:
+    """Make rosbags inflate each ROS 1 chunk within its declared size (False: cannot)."""
+    by_pos = {chunk.pos: chunk for chunk in layout.chunks}
+    for sub in reader.readers:
+        chunks = getattr(sub, "chunks", None)  # rosbags.rosbag1.Reader: chunk pos -> Chunk
+        if not isinstance(chunks, dict):
+            return False
+        for pos, entry in list(chunks.items()):
+            chunk = by_pos.get(pos)
+            if chunk is None or not hasattr(entry, "_replace"):
+                return False
+            chunks[pos] = entry._replace(
+                decompressor=functools.partial(bag1_scan.inflate_chunk, chunk)
+            )
+    return True
+
+
+def _scan_bag1(
+    path: Path, fh: BinaryIO, layout: bag1_scan.BagLayout, provenance: Provenance
+) -> list[_Channel]:
+    """Channels of a ROS 1 bag read chunk by chunk from the start (no usable index)."""
+    from rosbags.rosbag1.reader import normalize
+    from rosbags.typesys import get_types_from_msg
+    from rosbags.typesys.msg import normalize_msgtype
+
+    scan = bag1_scan.scan_messages(fh, layout)
+    if not scan.messages:
+        raise LogFormatError(path, f"ROS 1 bag {layout.problem}; no complete message to recover")
+    types: dict[str, Any] = {}
+    names: dict[int, tuple[str, str]] = {}
+    store = get_typestore(Stores.EMPTY)
+    for conn in scan.connections.values():
+        topic, msgtype = normalize(conn.topic), normalize_msgtype(conn.msgtype)
+        try:
+            types.update(get_types_from_msg(conn.msgdef, msgtype))
+        except Exception as exc:  # rosbags raises its own parser errors; any is "bad definition"
+            raise LogFormatError(
+                path,
+                f"topic {topic}: unreadable message definition of {msgtype} "
+                f"({type(exc).__name__}: {one_line(exc)})",
+            ) from exc
+        names[conn.conn] = (topic, msgtype)
+    try:
+        store.register(types)
+    except Exception as exc:  # conflicting definitions of one type
+        raise LogFormatError(path, f"inconsistent message definitions ({one_line(exc)})") from exc
+    by_key: dict[tuple[str, str], _Channel] = {}
+    batches: dict[tuple[str, str], tuple[list[int], list[bytes]]] = {}
+    orphans = 0
+    for cid, log_ns, raw in scan.messages:
+        key = names.get(cid)
+        if key is None:
+            orphans += 1
+            continue
+        if key not in by_key:
+            by_key[key] = _Channel(key[0], key[1], dict(store.fielddefs), "ros1")
+        logs, raws = batches.setdefault(key, ([], []))
+        logs.append(log_ns)
+        raws.append(raw)
+    for key, ch in by_key.items():
+        logs, raws = batches[key]
+        log_ns_arr = np.asarray(logs, dtype=np.int64)
+        order = np.argsort(log_ns_arr, kind="stable")  # rosbags yields each topic in time order
+        ch.log_parts.append(log_ns_arr[order])
+        ch.payload_parts.append([raws[i] for i in order.tolist()])
+        ch.count = len(raws)
+    notes = [f"{len(scan.messages)} messages from {scan.chunks} complete chunks"]
+    if scan.corrupt:
+        notes.append(f"{scan.corrupt} damaged chunks skipped (an unknown number of messages lost)")
+        provenance.count("bag1.corrupt_chunks", scan.corrupt)
+    if scan.cut_recovered is not None:
+        lost = "an unknown number of" if scan.cut_lost is None else f"about {scan.cut_lost}"
+        notes.append(f"cut last chunk: {scan.cut_recovered} messages recovered, {lost} lost")
+        provenance.count("bag1.truncated_chunk", 1)
+        provenance.count("bag1.lost_messages", scan.cut_lost or 0)
+    if orphans:
+        notes.append(f"{orphans} messages on undeclared connections ignored")
+    provenance.warn(
+        f"{path.name}: ROS 1 bag {layout.problem}; read sequentially as `rosbag reindex` "
+        f"does: {'; '.join(notes)}"
+    )
+    return list(by_key.values())
+
+
+def _read_bag(
+    path: Path, provenance: Provenance, layout: bag1_scan.BagLayout | None = None
+) -> list[_Channel]:
+    """Channels through rosbags; ``layout``: a ROS 1 bag's walked chunks, to bound inflation."""
+    from rosbags.highlevel import AnyReader
+
     try:
         reader = AnyReader([path], default_typestore=_default_typestore())
         reader.open()
     except FahexError:
         raise
     except Exception as exc:  # rosbags raises its own reader errors for bad bags
-        raise LogFormatError(path, f"not a readable ROS bag ({type(exc).__name__}: {exc})") from exc
+        raise LogFormatError(
+            path, f"not a readable ROS bag ({type(exc).__name__}: {one_line(exc)})"
+        ) from exc
+    if layout is not None and not _bound_chunks(reader, layout):
+        reader.close()
+        provenance.warn(f"{path.name}: bag index disagrees with its chunks; read sequentially")
+        with open(path, "rb") as fh:
+            return _scan_bag1(path, fh, layout, provenance)
     try:
         by_topic: dict[tuple[str, str], _Channel] = {}
         for conn in reader.connections:
@@ -779,7 +956,9 @@ def _read_bag(path: Path, provenance: Provenance) -> list[_Channel]:
     except FahexError:
         raise
     except Exception as exc:
-        raise LogFormatError(path, f"unreadable ROS bag ({type(exc).__name__}: {exc})") from exc
+        raise LogFormatError(
+            path, f"unreadable ROS bag ({type(exc).__name__}: {one_line(exc)})"
+        ) from exc
     finally:
         reader.close()
     return list(by_topic.values())
@@ -948,7 +1127,9 @@ def _tables(
     if missing or collect is None:
         _count_messages(channels, provenance)
     if missing:
-        raise MissingSignalError(path, missing[0], sorted({ch.topic for ch in channels}))
+        topics = sorted({ch.topic for ch in channels})
+        cause = lost_data_note(provenance.repairs)
+        raise MissingSignalError(path, missing[0], topics, cause=cause)
     for source in chosen.values():
         if source.schema_error:
             raise LogFormatError(path, f"topic {source.topic}: {source.schema_error}")
@@ -969,7 +1150,17 @@ def _tables(
         if id(source) not in decoded:
             decoded[id(source)] = _decode(source, provenance, bulk)
         fields, t_ns = decoded[id(source)]
-        tables[table] = CONVERTERS[(table, source.typename)](fields, t_ns, table)
+        try:
+            tables[table] = CONVERTERS[(table, source.typename)](fields, t_ns, table)
+        except KeyError as exc:
+            name = exc.args[0] if exc.args else ""
+            if not isinstance(name, str) or name in fields:
+                raise  # not a field the log lacks: a bug of the converter
+            raise LogFormatError(
+                path,
+                f"topic {source.topic} ({source.typename}): field {name!r} missing from the "
+                f"message definition in the log; table '{table}' needs it",
+            ) from exc
         uses[id(source)] -= 1
         if uses[id(source)] == 0:
             del decoded[id(source)]

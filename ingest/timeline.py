@@ -1,10 +1,19 @@
 """Timeline cleaning applied to every table of every reader, on the source clock (``t_ns``).
 
-Nothing is silently passed on: time running backwards is sorted (and counted), exactly duplicated
+Nothing is silently passed on: isolated stamps far from all the others (a corrupt stamp years
+off) are dropped (counted), time running backwards is sorted (and counted), exactly duplicated
 stamps are dropped (counted), gaps longer than 3× the median period and sustained rate drops are
 counted, and NaN/Inf samples are kept as NaN gaps (counted). Counters go to
-``Provenance.repairs`` under ``<table>.backwards``, ``<table>.duplicates``, ``<table>.gaps``,
-``<table>.rate_drops`` and ``<table>.nan_samples``, each with one readable warning.
+``Provenance.repairs`` under ``<table>.outlier_stamps``, ``<table>.backwards``,
+``<table>.duplicates``, ``<table>.gaps``, ``<table>.rate_drops`` and ``<table>.nan_samples``,
+each with one readable warning. A signal column that is NaN in every row of a table with rows
+(all-NaN ESC telemetry: the table is there but carries nothing) is counted as
+``<table>.all_nan_columns`` and warned about, naming the source file when it is given. Values
+that cannot be physical are repaired and counted: zero-norm quaternions become NaN
+(``<table>.zero_norm_quaternions``), non-unit ones are normalised
+(``<table>.non_unit_quaternions``, see ``frames.check_quaternions``), rotor speeds below 0 or
+above ``MAX_ROTOR_SPEED_RAD_S`` become NaN (``esc.speed_out_of_range``). Memory and time depend
+on the number of rows, never on the time span the stamps cover.
 """
 
 from __future__ import annotations
@@ -12,6 +21,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
 from fahex_analysis.flightlog import Provenance
@@ -19,10 +29,31 @@ from fahex_analysis.flightlog import Provenance
 GAP_FACTOR = 3.0  # an interval longer than this many median periods is a gap
 RATE_DROP_FRACTION = 0.5  # a window with fewer than this fraction of the nominal samples
 RATE_WINDOW_S = 1.0
+# A stamp separated from the body of its table by more than this is an outlier when the rows
+# beyond the gap are few (at most OUTLIER_MAX_FRACTION of the table, or one row): one log of a
+# run spans minutes, and a flipped high bit moves a stamp by hours to centuries.
+OUTLIER_GAP_S = 3600.0
+OUTLIER_MAX_FRACTION = 0.01
 # Published on change or sporadically: periods carry no meaning, so no gap/rate checks.
 IRREGULAR_TABLES = frozenset({"setpoint", "events", "timesync"})
 # Long-form tables hold several rows per sample; the stamp is unique per (t_ns, key).
 GROUP_KEYS: dict[str, str] = {"esc": "rotor", "events": "name"}
+# Largest stamp a reader accepts (≈146 years of ns): a larger one is corrupt, and the margin keeps
+# the difference or sum of two stamps inside int64.
+MAX_STAMP_NS = 1 << 62
+NO_STAMP = -1  # what ``stamps_ns`` returns for a stamp that is out of range
+# Rotor speeds above this are no measurement: 5× the shipped vehicle's speed_max_hz (100 Hz in
+# data/vehicle/fahex.toml, 628 rad/s), ≈ 30,000 rpm — beyond the motors of any vehicle this tool
+# is meant for, and far beyond float round-off or ESC noise.
+MAX_ROTOR_SPEED_RAD_S = 5 * 100.0 * 2.0 * np.pi
+QUATERNION_COLUMNS = ("qw", "qx", "qy", "qz")
+# Columns without which a table carries no signal; NaN throughout is warned about. (Other
+# columns may be absent from a source by design: position in an attitude-only state.)
+SIGNAL_COLUMNS: dict[str, tuple[str, ...]] = {
+    "esc": ("speed",),
+    "imu": ("ax", "ay", "az", "gx", "gy", "gz"),
+    "pose": ("x", "y", "z", "qw", "qx", "qy", "qz"),
+}
 
 
 class TimelineStats(NamedTuple):
@@ -36,10 +67,114 @@ class TimelineStats(NamedTuple):
     nan_samples: int
     rate_hz: float
     max_gap_s: float
+    outlier_stamps: int = 0
+
+
+def stamps_ns(values: npt.ArrayLike, ns_per_unit: int) -> npt.NDArray[np.int64]:
+    """Source stamps (any integer dtype, e.g. uint64 µs) → int64 ns; ``NO_STAMP`` out of range.
+
+    Out of range is negative or beyond ``MAX_STAMP_NS`` after scaling: what a flipped high bit or
+    an unsigned wrap-around gives; converting those would overflow int64.
+    """
+    raw = np.asarray(values)
+    if raw.dtype.kind not in "iu":
+        raw = raw.astype(np.float64)
+        ok = np.isfinite(raw) & (raw >= 0) & (raw <= MAX_STAMP_NS / ns_per_unit)
+        scaled = np.where(ok, raw, 0).astype(np.int64) * ns_per_unit
+    else:
+        limit = MAX_STAMP_NS // ns_per_unit
+        ok = raw <= limit if raw.dtype.kind == "u" else (raw >= 0) & (raw <= limit)
+        scaled = np.where(ok, raw, 0).astype(np.int64) * ns_per_unit
+    return np.where(ok, scaled, NO_STAMP).astype(np.int64)
+
+
+def drop_unstamped(
+    name: str, frame: pd.DataFrame, provenance: Provenance, source: str
+) -> pd.DataFrame:
+    """Drop rows whose ``t_ns`` is ``NO_STAMP`` (out of range), counted as missing samples."""
+    bad = frame["t_ns"].to_numpy() == NO_STAMP
+    n = int(np.count_nonzero(bad))
+    if not n:
+        return frame
+    provenance.count(f"{name}.stamp_out_of_range", n)
+    provenance.warn(f"{source}: {name}: {n} samples with an out-of-range stamp dropped")
+    return frame.loc[~bad].reset_index(drop=True)
+
+
+def checked_quaternions(
+    name: str, q_wxyz: npt.ArrayLike, provenance: Provenance, source: str = ""
+) -> npt.NDArray[np.float64]:
+    """``frames.check_quaternions`` on a table's quaternions (N, 4), its repairs counted.
+
+    Readers of NED/FRD sources call it before the frame conversion (which would normalise
+    silently); ``clean_table`` calls it on every table with ``qw``…``qz``.
+    """
+    # frames imports scipy.spatial; only tables with quaternions need it.
+    from fahex_analysis.ingest.frames import check_quaternions
+
+    q, check = check_quaternions(q_wxyz)
+    where = f"{source}: {name}" if source else name
+    if check.zero_norm:
+        provenance.count(f"{name}.zero_norm_quaternions", check.zero_norm)
+        provenance.warn(f"{where}: {check.zero_norm} zero-norm quaternions kept as NaN")
+    if check.non_unit:
+        provenance.count(f"{name}.non_unit_quaternions", check.non_unit)
+        provenance.warn(f"{where}: {check.non_unit} quaternions of norm ≠ 1 normalised")
+    return q
+
+
+def _physical(name: str, frame: pd.DataFrame, provenance: Provenance, source: str) -> pd.DataFrame:
+    """Quaternions checked, impossible rotor speeds → NaN; each repair counted."""
+    if len(frame) and all(c in frame.columns for c in QUATERNION_COLUMNS):
+        raw = frame[list(QUATERNION_COLUMNS)].to_numpy(dtype=np.float64)
+        q = checked_quaternions(name, raw, provenance, source)
+        if q is not raw:
+            frame = frame.copy()
+            frame[list(QUATERNION_COLUMNS)] = q
+    if name == "esc" and "speed" in frame.columns and len(frame):
+        speed = frame["speed"].to_numpy(dtype=np.float64)
+        wild = (speed < 0.0) | (speed > MAX_ROTOR_SPEED_RAD_S)
+        n = int(np.count_nonzero(wild))
+        if n:
+            frame = frame.copy()
+            frame["speed"] = np.where(wild, np.nan, speed)
+            provenance.count("esc.speed_out_of_range", n)
+            provenance.warn(
+                f"{source + ': ' if source else ''}esc: {n} rotor speeds below 0 or above "
+                f"{MAX_ROTOR_SPEED_RAD_S:.0f} rad/s set to NaN"
+            )
+    return frame
 
 
 def _count_backwards(t_ns: np.ndarray) -> int:
     return int(np.count_nonzero(np.diff(t_ns) < 0))
+
+
+def _outlier_rows(t_ns: np.ndarray) -> np.ndarray:
+    """Mask of isolated outlier stamps: rows beyond a gap > ``OUTLIER_GAP_S`` from the body.
+
+    Sorted stamps are split at every such gap; the cluster with the most rows is the body. The
+    other clusters are outliers when together they hold at most ``OUTLIER_MAX_FRACTION`` of the
+    rows (at least one row allowed) and fewer rows than the body; otherwise nothing is flagged
+    (two real recordings far apart are not "isolated").
+    """
+    flagged = np.zeros(t_ns.size, dtype=bool)
+    if t_ns.size < 3:
+        return flagged
+    order = np.argsort(t_ns, kind="mergesort")
+    # float64 differences: int64 ones could overflow between stamps of opposite extremes.
+    jumps = np.flatnonzero(np.diff(t_ns[order].astype(np.float64)) > OUTLIER_GAP_S * 1e9)
+    if not jumps.size:
+        return flagged
+    bounds = np.concatenate(([0], jumps + 1, [t_ns.size]))
+    sizes = np.diff(bounds)
+    body = int(np.argmax(sizes))
+    others = t_ns.size - int(sizes[body])
+    if others > max(1, int(OUTLIER_MAX_FRACTION * t_ns.size)) or others >= sizes[body]:
+        return flagged
+    flagged[order] = True
+    flagged[order[bounds[body] : bounds[body + 1]]] = False
+    return flagged
 
 
 def _window_s(rate_hz: float) -> float:
@@ -62,10 +197,32 @@ def _gaps_and_drops(t_ns: np.ndarray) -> tuple[int, int, float, float]:
     drops = 0
     n_windows = int(span_s // window_s)
     if n_windows >= 3:
-        edges = t_ns[0] + (np.arange(n_windows + 1) * window_s * 1e9).astype(np.int64)
-        counts = np.histogram(t_ns, bins=edges)[0]
-        drops = int(np.count_nonzero(counts < RATE_DROP_FRACTION * rate_hz * window_s))
+        drops = _rate_drops(t_ns, n_windows, window_s, RATE_DROP_FRACTION * rate_hz * window_s)
     return gaps, drops, rate_hz, float(dt.max()) / 1e9
+
+
+def _window_edge(k: np.ndarray, window_s: float) -> np.ndarray:
+    """ns from the first stamp to the start of window ``k`` (int64), rounded as always."""
+    return (k.astype(np.float64) * window_s * 1e9).astype(np.int64)
+
+
+def _rate_drops(t_ns: np.ndarray, n_windows: int, window_s: float, minimum: float) -> int:
+    """Windows of ``window_s`` from the first sorted stamp holding fewer than ``minimum`` samples.
+
+    The count ``np.histogram`` would give over the ``n_windows`` window edges (the last window
+    closed), computed from the samples' window indices so that memory grows with the samples,
+    not with the span: windows without any sample are counted, not allocated.
+    """
+    elapsed = t_ns - t_ns[0]
+    k = np.floor(elapsed.astype(np.float64) / (window_s * 1e9)).astype(np.int64)
+    # The float quotient can be one off the edges' own rounding; settle each index on them.
+    k -= _window_edge(k, window_s) > elapsed
+    k += _window_edge(k + 1, window_s) <= elapsed
+    last = _window_edge(np.array([n_windows]), window_s)[0]
+    k[(k == n_windows) & (elapsed == last)] = n_windows - 1  # the last window is closed
+    occupied, counts = np.unique(k[(k >= 0) & (k < n_windows)], return_counts=True)
+    empty = n_windows - occupied.size
+    return int(np.count_nonzero(counts < minimum)) + (empty if minimum > 0 else 0)
 
 
 def _nan_rows(frame: pd.DataFrame) -> tuple[pd.DataFrame, int]:
@@ -90,13 +247,29 @@ def _nan_rows(frame: pd.DataFrame) -> tuple[pd.DataFrame, int]:
     return frame, int(np.count_nonzero(np.any(bad[:, present], axis=1)))
 
 
-def clean_table(name: str, frame: pd.DataFrame, provenance: Provenance) -> pd.DataFrame:
-    """Sort, de-duplicate and check one table with an int64 ``t_ns`` column; counts → provenance."""
-    return clean_table_stats(name, frame, provenance)[0]
+def clean_table(
+    name: str, frame: pd.DataFrame, provenance: Provenance, source: str = ""
+) -> pd.DataFrame:
+    """Sort, de-duplicate and check one table with an int64 ``t_ns`` column; counts → provenance.
+
+    ``source`` (a file name) prefixes the warnings that concern the source, not one stamp.
+    """
+    return clean_table_stats(name, frame, provenance, source)[0]
+
+
+def _all_nan_columns(name: str, frame: pd.DataFrame) -> list[str]:
+    """The ``SIGNAL_COLUMNS`` of ``name`` that are NaN in every row (none for an empty table)."""
+    if not len(frame):
+        return []
+    return [
+        c
+        for c in SIGNAL_COLUMNS.get(name, ())
+        if c in frame.columns and not frame[c].notna().to_numpy().any()
+    ]
 
 
 def clean_table_stats(
-    name: str, frame: pd.DataFrame, provenance: Provenance
+    name: str, frame: pd.DataFrame, provenance: Provenance, source: str = ""
 ) -> tuple[pd.DataFrame, TimelineStats]:
     """As ``clean_table`` and also return the counts and the nominal rate of the table."""
     if "t_ns" not in frame.columns:
@@ -106,6 +279,12 @@ def clean_table_stats(
     key = GROUP_KEYS.get(name)
     if key is not None and key not in frame.columns:
         key = None
+
+    # First, so that a stray stamp neither counts as time running backwards nor as a gap.
+    outliers = _outlier_rows(frame["t_ns"].to_numpy())
+    outlier_stamps = int(np.count_nonzero(outliers))
+    if outlier_stamps:
+        frame = frame.loc[~outliers].reset_index(drop=True)
 
     if key is None:
         backwards = _count_backwards(frame["t_ns"].to_numpy())
@@ -122,6 +301,15 @@ def clean_table_stats(
         frame = frame.loc[~duplicated].reset_index(drop=True)
 
     frame, nan_samples = _nan_rows(frame)
+    frame = _physical(name, frame, provenance, source)
+    empty_columns = _all_nan_columns(name, frame)
+    if empty_columns:
+        provenance.count(f"{name}.all_nan_columns", len(empty_columns))
+        listing = ", ".join(f"'{c}'" for c in empty_columns)
+        provenance.warn(
+            f"{source + ': ' if source else ''}{name}: {listing} NaN in all {len(frame)} rows "
+            "(no usable samples of that signal)"
+        )
 
     gaps = drops = 0
     rate_hz = max_gap_s = float("nan")
@@ -137,6 +325,11 @@ def clean_table_stats(
                 max_gap_s = float(np.nanmax([p[3] for p in per_group]))
 
     for what, n, text in (
+        (
+            "outlier_stamps",
+            outlier_stamps,
+            "{n} stamps more than {far:.0f} h from all others dropped",
+        ),
         ("backwards", backwards, "time ran backwards {n}× (rows sorted by stamp)"),
         ("duplicates", duplicates, "{n} duplicated stamps dropped"),
         ("gaps", gaps, "{n} gaps longer than 3× the median period (longest {gap:.3f} s)"),
@@ -146,7 +339,14 @@ def clean_table_stats(
         if n:
             provenance.count(f"{name}.{what}", n)
             provenance.warn(
-                f"{name}: " + text.format(n=n, gap=max_gap_s, rate=rate_hz, win=_window_s(rate_hz))
+                f"{name}: "
+                + text.format(
+                    n=n,
+                    gap=max_gap_s,
+                    rate=rate_hz,
+                    win=_window_s(rate_hz),
+                    far=OUTLIER_GAP_S / 3600.0,
+                )
             )
 
     stats = TimelineStats(
@@ -158,6 +358,7 @@ def clean_table_stats(
         nan_samples=nan_samples,
         rate_hz=rate_hz,
         max_gap_s=max_gap_s,
+        outlier_stamps=outlier_stamps,
     )
     return frame, stats
 

@@ -10,6 +10,10 @@ else ``timestamp`` (µs since boot).
 - ``pose``: motion capture, ``vehicle_mocap_odometry`` or ``vehicle_visual_odometry`` — never the
   EKF's own estimate (a log without external vision has no pose);
 - ``esc``: ``esc_status`` (``esc[i].esc_rpm`` RPM → rad/s, for ``i < esc_count``).
+
+A sample whose stamp cannot be a time (beyond ``MAX_STAMP_NS``, a flipped high bit) is dropped and
+counted as ``<table>.stamp_out_of_range``; whatever pyulog raises on a file it cannot parse is a
+LogFormatError naming the file.
 """
 
 from __future__ import annotations
@@ -23,6 +27,12 @@ import pandas as pd
 from fahex_analysis.errors import LogFormatError
 from fahex_analysis.flightlog import Provenance
 from fahex_analysis.ingest.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
+from fahex_analysis.ingest.timeline import (
+    NO_STAMP,
+    checked_quaternions,
+    drop_unstamped,
+    stamps_ns,
+)
 from fahex_analysis.units import rpm_to_rad_s
 
 TOPICS = (
@@ -41,10 +51,11 @@ _AS_OF_TOLERANCE_NS = 100_000_000
 
 
 def _time_ns(data: dict[str, np.ndarray]) -> np.ndarray:
+    """Sample stamps in int64 ns (µs uint64 in the log); ``NO_STAMP`` where out of range."""
     stamps = data.get("timestamp_sample")
     if stamps is None or not np.any(stamps):
         stamps = data["timestamp"]
-    return np.asarray(stamps, dtype=np.int64) * 1000
+    return stamps_ns(stamps, 1000)
 
 
 def _vec(data: dict[str, np.ndarray], *names: str) -> np.ndarray | None:
@@ -76,14 +87,24 @@ def _imu(data: dict[str, np.ndarray]) -> pd.DataFrame | None:
     )
 
 
-def _odometry(data: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
-    """Position, velocity (world NED), quaternion (NED/FRD), rates (FRD) of an odometry topic."""
+def _odometry(
+    data: dict[str, np.ndarray],
+    table: str = "state",
+    provenance: Provenance | None = None,
+    source: str = "",
+) -> dict[str, np.ndarray] | None:
+    """Position, velocity (world NED), quaternion (NED/FRD), rates (FRD) of an odometry topic.
+
+    The quaternions are checked (``table``'s counters in ``provenance``) before anything
+    rotates by them.
+    """
     p = _array(data, "position", 3)
     if p is None:
         p = _vec(data, "x", "y", "z")  # PX4 < 1.14 layout
     q = _array(data, "q", 4)
     if p is None or q is None:
         return None
+    q = checked_quaternions(table, q, provenance or Provenance(), source)
     v = _array(data, "velocity", 3)
     if v is None:
         v = _vec(data, "vx", "vy", "vz")
@@ -135,7 +156,7 @@ def _as_of(t_ns: np.ndarray, source_t_ns: np.ndarray, values: np.ndarray) -> np.
     cols = [f"c{i}" for i in range(values.shape[1])]
     right = pd.DataFrame(values, columns=cols)
     right.insert(0, "t_ns", source_t_ns)
-    right = right.sort_values("t_ns", kind="mergesort")
+    right = right[right["t_ns"] != NO_STAMP].sort_values("t_ns", kind="mergesort")
     joined = pd.merge_asof(
         left, right, on="t_ns", direction="nearest", tolerance=_AS_OF_TOLERANCE_NS
     ).sort_values("_row")
@@ -143,7 +164,7 @@ def _as_of(t_ns: np.ndarray, source_t_ns: np.ndarray, values: np.ndarray) -> np.
 
 
 def _esc(data: dict[str, np.ndarray]) -> pd.DataFrame:
-    t_ns = np.asarray(data["timestamp"], dtype=np.int64) * 1000
+    t_ns = stamps_ns(data["timestamp"], 1000)
     count = np.asarray(data.get("esc_count", np.zeros(len(t_ns))), dtype=np.int64)
     n_max = int(count.max()) if len(count) else 0
     parts = []
@@ -206,7 +227,7 @@ def read_ulog(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame]:
         tables["imu"] = imu
 
     odo = topics.get("vehicle_odometry")
-    parsed = _odometry(odo) if odo is not None else None
+    parsed = _odometry(odo, "state", provenance, path.name) if odo is not None else None
     if parsed is not None and odo is not None:
         tables["state"] = _state_frame(
             _time_ns(odo), parsed["p"], parsed["v"], parsed["q"], parsed["w"]
@@ -215,7 +236,9 @@ def read_ulog(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame]:
         att = topics["vehicle_attitude"]
         t_ns = _time_ns(att)
         q = _array(att, "q", 4)
-        assert q is not None  # every vehicle_attitude has q[0..3]
+        if q is None:  # PX4 always logs q[0..3]; a damaged format section may not
+            raise LogFormatError(path, "vehicle_attitude has no q[0..3] fields")
+        q = checked_quaternions("state", q, provenance, path.name)
         n = len(t_ns)
         p = v = np.full((n, 3), np.nan)
         w = np.full((n, 3), np.nan)
@@ -234,7 +257,7 @@ def read_ulog(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame]:
 
     for name in ("vehicle_mocap_odometry", "vehicle_visual_odometry"):
         data = topics.get(name)
-        mocap = _odometry(data) if data is not None else None
+        mocap = _odometry(data, "pose", provenance, path.name) if data is not None else None
         if mocap is not None and data is not None:
             pe = enu_from_ned(mocap["p"])
             qe = q_enu_flu_from_ned_frd(mocap["q"])
@@ -256,4 +279,4 @@ def read_ulog(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame]:
         esc = _esc(topics["esc_status"])
         if len(esc):
             tables["esc"] = esc
-    return tables
+    return {name: drop_unstamped(name, f, provenance, path.name) for name, f in tables.items()}

@@ -1,4 +1,4 @@
-"""Metrics: error signals, windows and statistics over runs (spec: metrics.md).
+"""Metrics: error signals, windows and statistics over runs (docs/metrics.md).
 
 Pipeline for the report stage::
 

@@ -1,4 +1,4 @@
-"""Statistics over repeated runs (metrics.md, "Over repeated runs"): :class:`CampaignMetrics`.
+"""Statistics over repeated runs (docs/metrics.md#over-repeated-runs): :class:`CampaignMetrics`.
 
 Runs are grouped by case (experiment, controller, condition). For each case and signal metric
 (``dx, dy, dz, e_roll, e_pitch, e_yaw, e_lon, e_pos``):
@@ -78,22 +78,29 @@ WINDOW_COLUMNS = [
     "source",
 ]
 
-_SPEC = "metrics.md"
-_OVER_RUNS = f"{_SPEC}#over-repeated-runs-the-papers-norm--std-over-10-runs"
-# Definition ids: where each number is defined in the specification (metrics.json contract).
+_DOC = "docs/metrics.md"
+# Definition ids: where each number is defined in the project's docs (metrics.json contract;
+# tests/test_docs_references.py checks that every anchor exists).
 DEFINITIONS: dict[str, str] = {
-    **{m: f"{_SPEC}#signals" for m in SIGNAL_NAMES},
-    "rise_roll": f"{_SPEC}#per-run-statistics",
-    "window": f"{_SPEC}#windows",
-    "mean": _OVER_RUNS,
-    "peak": _OVER_RUNS,
-    "pooled_mean": _OVER_RUNS,
-    "pooled_std": _OVER_RUNS,
-    "run_mean": _OVER_RUNS,
-    "run_std": _OVER_RUNS,
-    "not_reached": f"{_SPEC}#per-run-statistics",
-    "comparison": _OVER_RUNS,
-    "numerical_rules": f"{_SPEC}#numerical-rules",
+    "dx": f"{_DOC}#position-error",
+    "dy": f"{_DOC}#position-error",
+    "dz": f"{_DOC}#position-error",
+    "e_roll": f"{_DOC}#attitude-error",
+    "e_pitch": f"{_DOC}#attitude-error",
+    "e_yaw": f"{_DOC}#attitude-error",
+    "e_lon": f"{_DOC}#longitudinal-attitude-error",
+    "e_pos": f"{_DOC}#position-error",
+    "rise_roll": f"{_DOC}#roll-rise-time",
+    "window": f"{_DOC}#windows",
+    "mean": f"{_DOC}#mean-peak",
+    "peak": f"{_DOC}#mean-peak",
+    "pooled_mean": f"{_DOC}#pooled",
+    "pooled_std": f"{_DOC}#pooled",
+    "run_mean": f"{_DOC}#run-level",
+    "run_std": f"{_DOC}#run-level",
+    "not_reached": f"{_DOC}#not-reached",
+    "comparison": f"{_DOC}#comparisons",
+    "numerical_rules": f"{_DOC}#numerical-rules",
 }
 
 Case = tuple[str, str, str]

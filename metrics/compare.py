@@ -1,4 +1,4 @@
-"""GEO vs INDI comparisons with 95 % confidence intervals (metrics.md, "Over repeated runs").
+"""GEO vs INDI comparisons with 95 % confidence intervals (docs/metrics.md#comparisons).
 
 :func:`compare_controllers` pairs, for each (experiment, condition, metric, statistic) flown with
 both controllers, the run-level values (each run's mean — or peak — of the signal; each run's mean

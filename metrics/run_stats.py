@@ -1,4 +1,4 @@
-"""Per-run statistics (metrics.md, "Per-run statistics"): :class:`RunMetrics`.
+"""Per-run statistics (docs/metrics.md#per-run-statistics): :class:`RunMetrics`.
 
 :func:`run_metrics` computes, over the run's evaluation window (see ``windows.py``):
 

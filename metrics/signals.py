@@ -1,4 +1,4 @@
-"""Error signals at the motion-capture samples (metrics.md, "Signals").
+"""Error signals at the motion-capture samples (docs/metrics.md#signals).
 
 Conventions (pinned by ``tests/test_metrics.py``):
 
@@ -50,7 +50,7 @@ REFERENCE_COLUMNS = (
     "q_ref_z",
 )
 
-# Metric names (report.md identifiers) of the per-sample signals, and their units.
+# Metric names (docs/report.md#identifiers) of the per-sample signals, and their units.
 SIGNAL_NAMES = ("dx", "dy", "dz", "e_roll", "e_pitch", "e_yaw", "e_lon", "e_pos")
 SIGNAL_UNITS: dict[str, str] = {
     "dx": "m",
@@ -187,13 +187,16 @@ class ErrorSignals:
 
 
 def _require(log: FlightLog, table: str, columns: tuple[str, ...]) -> pd.DataFrame:
-    df = log.table(table)
-    available = [name for name, t in log.tables.items() if len(t)]
+    df = log.table(table, columns)  # a cached log reads only these columns
+
+    def available() -> list[str]:  # only on error: it reads every table of a cached log
+        return [name for name, t in log.tables.items() if len(t)]
+
     for col in columns:
         if col not in df.columns:
-            raise MissingSignalError(log_label(log), f"{table}.{col}", available)
+            raise MissingSignalError(log_label(log), f"{table}.{col}", available())
     if len(df) == 0:
-        raise MissingSignalError(log_label(log), table, available)
+        raise MissingSignalError(log_label(log), table, available())
     return df
 
 

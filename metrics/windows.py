@@ -1,4 +1,4 @@
-"""Time windows of a run (metrics.md, "Windows"): evaluation, attitude steps, load, gust.
+"""Time windows of a run (docs/metrics.md#windows): evaluation, attitude steps, load, gust.
 
 All bounds are seconds on the run's clock and *inclusive* (a sample at ``t_end`` belongs to the
 window). Every window is a :class:`Window` (frozen, ordered by ``t_start``); the report stage uses
@@ -9,7 +9,10 @@ the lists below directly for the figures' shading.
   first setpoint row that differs from the previous one; for a log whose setpoint never changes,
   the first setpoint row; with no setpoint at all, the first pose sample) and the end is the last
   pose sample (no landing detection). ``Window.source`` says which: ``"<start>..<end>"`` with each
-  side one of ``events``, ``setpoint``, ``pose``.
+  side one of ``events``, ``setpoint``, ``pose``. A window not bounded by the events on both sides
+  (no events, one missing, or ``experiment_end`` only before ``experiment_start``) is a data
+  problem worth knowing: it is counted in the log's provenance (``events.window_fallback``) with
+  one warning saying which bound fell back and why.
 - :func:`setpoint_steps` — every change of the attitude setpoint's ZYX Euler angles, one
   :class:`SetpointStep` per changed axis (used for rise times).
 - :func:`step_windows` — experiment 1's shaded regions: an axis (roll, pitch, yaw) is active from
@@ -186,7 +189,42 @@ def evaluation_window(log: FlightLog) -> Window:
         t_end, end_src = float(t_pose.max()), "pose"
     else:
         raise ConfigError(f"{log_label(log)}: no experiment_end event and no pose samples")
-    return Window(t_start, t_end, WindowKind.EVALUATION, source=f"{start_src}..{end_src}")
+    window = Window(t_start, t_end, WindowKind.EVALUATION, source=f"{start_src}..{end_src}")
+    if start_src != "events" or end_src != "events":
+        _warn_fallback(log, window, starts.size > 0, ends)
+    return window
+
+
+_START_FALLBACK = {"setpoint": "the first setpoint change", "pose": "the first pose sample"}
+
+
+def _warn_fallback(
+    log: FlightLog, window: Window, has_start: bool, ends: npt.NDArray[np.float64]
+) -> None:
+    """Count and explain (once per log) an evaluation window not bounded by both events."""
+    start_src, end_src = window.source.split("..")
+    why = []
+    if start_src != "events":
+        why.append(
+            f"no experiment_start event, starts at {_START_FALLBACK[start_src]} "
+            f"({window.t_start:.3f} s)"
+        )
+    if end_src != "events":
+        if ends.size:
+            start = "experiment_start" if has_start else "the window's start"
+            cause = (
+                f"experiment_end at {float(ends[-1]):.3f} s is before {start} at "
+                f"{window.t_start:.3f} s"
+            )
+        else:
+            cause = "no experiment_end event"
+        why.append(f"{cause}, ends at the last pose sample ({window.t_end:.3f} s)")
+    message = "evaluation window not bounded by the events: " + "; ".join(why)
+    provenance = log.provenance
+    # Windows are asked for more than once per run (metrics, figures): one count per log.
+    if message not in provenance.warnings:
+        provenance.count("events.window_fallback", 1)
+        provenance.warn(message)
 
 
 def setpoint_steps(log: FlightLog) -> list[SetpointStep]:

@@ -1,4 +1,4 @@
-"""Replay GEO and/or INDI open-loop over a recorded log (spec control.md §6–7).
+"""Replay GEO and/or INDI open-loop over a recorded log (docs/control.md#replay).
 
 ``replay(flightlog, "both")`` rebuilds the inputs at every controller tick (``inputs``), runs the
 vectorised ``evaluate_log`` for each controller with the parameters the flight used (or the

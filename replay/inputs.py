@@ -58,8 +58,8 @@ def log_label(flightlog: FlightLog) -> str:
 
 def _require(flightlog: FlightLog, name: str, columns: tuple[str, ...]) -> pd.DataFrame:
     frame = flightlog.table(name)
-    present = [n for n, df in flightlog.tables.items() if len(df)]
     if len(frame) == 0:
+        present = [n for n, df in flightlog.tables.items() if len(df)]
         raise MissingSignalError(log_label(flightlog), name, present)
     missing = [c for c in ("t", *columns) if c not in frame.columns]
     if missing:
@@ -155,9 +155,10 @@ class NotReplayableError(MissingSignalError):
 
 def check_replayable(flightlog: FlightLog) -> None:
     """Raise NotReplayableError naming every input table the log lacks (all at once)."""
-    present = [n for n, df in flightlog.tables.items() if len(df)]
-    missing = [n for n in REPLAY_TABLES if n not in present]
+    # Only the replay's tables are looked at: a cached log reads the others never.
+    missing = [n for n in REPLAY_TABLES if not len(flightlog.table(n))]
     if missing:
+        present = [n for n, df in flightlog.tables.items() if len(df)]
         has_ctrl = len(flightlog.controller) > 0
         raise NotReplayableError(log_label(flightlog), missing, present, has_ctrl)
 

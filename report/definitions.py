@@ -2,7 +2,7 @@
 
 One place for the wording: captions, report.tex, index.html and metrics.json all read it, so the
 published definition and the machine-readable ``definition`` id never drift apart. The ids point
-into the specification's ``metrics.md`` and come from the metrics stage (one source).
+into ``docs/metrics.md`` and come from the metrics stage (one source).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import NamedTuple
 from fahex_analysis.metrics.campaign import CSV_COLUMNS, DEFINITIONS
 
 METRICS_COLUMNS: tuple[str, ...] = tuple(CSV_COLUMNS)
-"""The metrics.csv columns, in their contractual order (report.md, "Identifiers")."""
+"""The metrics.csv columns, in their contractual order (docs/report.md#metrics-csv)."""
 
 KEY_COLUMNS: tuple[str, ...] = METRICS_COLUMNS[:5]
 """The columns that identify one number: (experiment, controller, condition, metric, statistic)."""
@@ -104,6 +104,11 @@ STATISTIC_DEFINITIONS: dict[str, Definition] = {
         DEFINITIONS["run_std"],
         "",
         "Standard deviation (ddof = 1) across runs of each run's mean.",
+    ),
+    "not_reached": Definition(
+        DEFINITIONS["not_reached"],
+        "",
+        "Number of roll steps of the case whose response never reached 90 % of the step.",
     ),
 }
 

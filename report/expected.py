@@ -24,13 +24,13 @@ from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 from fahex_analysis.errors import CheckError, ConfigError
 from fahex_analysis.report.definitions import KEY_COLUMNS
-from fahex_analysis.report.outputs import dump_json, metrics_records
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 EXPECTED_SCHEMA = "fahex-expected-metrics/1"
 DEFAULT_RTOL = 1e-6
@@ -94,6 +94,14 @@ class CheckResult:
         )
 
 
+def _metrics_records(metrics_df: pd.DataFrame) -> list[dict[str, Any]]:
+    # outputs (matplotlib, pandas) loads only when numbers are compared or written, so a
+    # malformed --check file is refused before those imports.
+    from fahex_analysis.report.outputs import metrics_records
+
+    return metrics_records(metrics_df)
+
+
 def logs_digest(log_hashes: Mapping[str, str]) -> str:
     """One sha256 over the sorted content hashes (names ignored: a moved log is the same log)."""
     h = hashlib.sha256()
@@ -124,7 +132,7 @@ def expected_document(
             "digest": logs_digest(log_hashes),
             "sha256": {str(k): str(v).lower() for k, v in sorted(log_hashes.items())},
         },
-        "metrics": metrics_records(metrics_df),
+        "metrics": _metrics_records(metrics_df),
     }
 
 
@@ -139,6 +147,8 @@ def write_expected(
     target = Path(path)
     if not log_hashes:
         raise ConfigError("write_expected needs the content hashes of the logs (none given)")
+    from fahex_analysis.report.outputs import dump_json
+
     text = dump_json(
         expected_document(metrics_df, tool_version=tool_version, log_hashes=log_hashes)
     )
@@ -155,16 +165,106 @@ def write_expected(
     return target
 
 
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    # json keeps the last of duplicate keys silently; in a file that decides a CI verdict a
+    # duplicate is an editing mistake, so refuse it.
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _is_count(value: object) -> bool:
+    return value is None or (isinstance(value, int) and not isinstance(value, bool) and value >= 0)
+
+
+def _metric_problem(i: int, m: object) -> str | None:
+    """What is wrong with ``metrics[i]`` (None when it is well-formed)."""
+    if not isinstance(m, dict):
+        return f"metrics[{i}] must be an object, got {type(m).__name__}"
+    for key in KEY_COLUMNS:
+        if not isinstance(m.get(key), str):
+            return f"metrics[{i}].{key} must be a string, got {m.get(key)!r}"
+    if "value" not in m:
+        return f"metrics[{i}] has no 'value'"
+    if m["value"] is not None and not _is_number(m["value"]):
+        return f"metrics[{i}].value must be a number or null, got {m['value']!r}"
+    if "unit" in m and not isinstance(m["unit"], str):
+        return f"metrics[{i}].unit must be a string, got {m['unit']!r}"
+    for count in ("n_runs", "n_samples"):
+        if count in m and not _is_count(m[count]):
+            return f"metrics[{i}].{count} must be a non-negative integer or null, got {m[count]!r}"
+    return None
+
+
+def _document_problem(doc: dict[str, Any]) -> str | None:
+    """The first thing wrong with an expected-metrics document of the right schema, or None."""
+    if not isinstance(doc.get("tool_version"), str):
+        return f"'tool_version' must be a string, got {doc.get('tool_version')!r}"
+    logs = doc.get("logs")
+    if not isinstance(logs, dict) or not isinstance(logs.get("sha256"), dict):
+        return "no log hashes ('logs.sha256')"
+    for name, digest in logs["sha256"].items():
+        if not isinstance(digest, str) or len(digest) != 64 or not _is_hex(digest):
+            return f"logs.sha256[{name!r}] must be a 64-digit hex sha256, got {digest!r}"
+    metrics = doc.get("metrics")
+    if not isinstance(metrics, list):
+        return f"'metrics' must be a list, got {type(metrics).__name__}"
+    seen: set[Key] = set()
+    for i, m in enumerate(metrics):
+        problem = _metric_problem(i, m)
+        if problem is not None:
+            return problem
+        key = _key(m)
+        if key in seen:
+            return f"metrics[{i}] repeats {'/'.join(key)}"
+        seen.add(key)
+    return None
+
+
+def _is_hex(text: str) -> bool:
+    try:
+        int(text, 16)
+    except ValueError:
+        return False
+    return True
+
+
 def read_expected(path: Path | str) -> dict[str, Any]:
-    """Load and validate an expected-metrics file; CheckError naming the file otherwise."""
+    """Load and validate an expected-metrics file completely; CheckError naming the file otherwise.
+
+    Refused: not JSON, not UTF-8, a duplicate key anywhere, another schema, a value of the wrong
+    type (``metrics[3].value must be a number or null``), a row given twice. A file written by
+    another tool version is accepted (see ``version_note``).
+    """
     p = Path(path)
     try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
+        text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise CheckError(f"{p}: expected-metrics file not found") from None
+    except IsADirectoryError:
+        raise CheckError(f"{p}: is a folder, not an expected-metrics file") from None
+    except UnicodeDecodeError as exc:
+        raise CheckError(f"{p}: not an expected-metrics JSON file (not UTF-8: {exc})") from exc
     except OSError as exc:
         raise CheckError(f"{p}: cannot read expected metrics ({exc.strerror})") from exc
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    try:
+        doc = json.loads(text, object_pairs_hook=_no_duplicate_keys)
+    except _DuplicateKey as exc:
+        raise CheckError(
+            f"{p}: duplicate key {exc.args[0]!r} in an object; remove one of them"
+        ) from None
+    except (json.JSONDecodeError, RecursionError) as exc:
         raise CheckError(f"{p}: not an expected-metrics JSON file ({exc})") from exc
     if not isinstance(doc, dict) or doc.get("schema") != EXPECTED_SCHEMA:
         found = doc.get("schema") if isinstance(doc, dict) else type(doc).__name__
@@ -172,14 +272,26 @@ def read_expected(path: Path | str) -> dict[str, Any]:
             f"{p}: not an expected-metrics file (schema {found!r}, expected {EXPECTED_SCHEMA!r}); "
             "write one with --write-expected"
         )
-    logs, metrics = doc.get("logs"), doc.get("metrics")
-    if not isinstance(logs, dict) or not isinstance(logs.get("sha256"), dict):
-        raise CheckError(f"{p}: expected-metrics file has no log hashes ('logs.sha256')")
-    if not isinstance(metrics, list) or not all(
-        isinstance(m, dict) and all(k in m for k in (*KEY_COLUMNS, "value")) for m in metrics
-    ):
-        raise CheckError(f"{p}: expected-metrics file has a malformed 'metrics' list")
-    return doc
+    problem = _document_problem(doc)
+    if problem is not None:
+        raise CheckError(f"{p}: malformed expected-metrics file: {problem}")
+    return dict(doc)
+
+
+def version_note(doc: Mapping[str, Any], tool_version: str) -> str | None:
+    """A one-line note when ``doc`` was recorded by another tool version, else None.
+
+    Such a file is compared anyway: checking a new version against the numbers of the last
+    one is what the check is for; the schema (refused when it differs) guards the format.
+    """
+    recorded = str(doc.get("tool_version", ""))
+    if recorded == tool_version:
+        return None
+    return (
+        f"expected numbers were recorded by fahex-analysis {recorded or '?'}, this is "
+        f"{tool_version}; comparing anyway (re-record with --write-expected once a change "
+        "is intended)"
+    )
 
 
 def _refuse_other_logs(
@@ -235,23 +347,25 @@ def check_expected(
     rtol: float = DEFAULT_RTOL,
     atol: float = DEFAULT_ATOL,
     match_logs_by: str = "content",
+    document: Mapping[str, Any] | None = None,
 ) -> CheckResult:
     """Compare every number of ``metrics_df`` with the expected file at ``path``.
 
     Raises CheckError when the file is unreadable or was recorded from other logs: compared by
     content hash (``match_logs_by="content"``), or by file name (``"name"``: for CI, which flies
     the same seeded campaign again and may get other last bits on another CPU). Missing
-    (expected, not computed) and extra rows are drifts too.
+    (expected, not computed) and extra rows are drifts too. ``document``: the file's content
+    already read by ``read_expected`` (validated up front by the CLI); read from ``path`` if None.
     """
     if match_logs_by not in ("content", "name"):
         raise ConfigError(f"match_logs_by must be 'content' or 'name', got {match_logs_by!r}")
-    if rtol < 0 or atol < 0 or math.isnan(rtol) or math.isnan(atol):
+    if not (0 <= rtol < math.inf and 0 <= atol < math.inf):
         raise ConfigError(f"tolerances must be non-negative, got rtol={rtol!r}, atol={atol!r}")
     p = Path(path)
-    doc = read_expected(p)
+    doc = read_expected(p) if document is None else document
     _refuse_other_logs(p, doc["logs"]["sha256"], log_hashes, match_logs_by)
     expected = {_key(m): m for m in doc["metrics"]}
-    got = {_key(m): m for m in metrics_records(metrics_df)}
+    got = {_key(m): m for m in _metrics_records(metrics_df)}
     drifts: list[Drift] = []
     # Walk the expected order first, then extras in the frame's canonical order.
     for key, exp in expected.items():

@@ -5,6 +5,11 @@ inside the function: importing this module selects no backend and touches no glo
 (styling goes through ``rc_context``). Sizes follow an IEEE two-column paper (3.5 in column,
 7.16 in page width). ``save_figure`` writes PDF + PNG deterministically (no creation date, fixed
 dpi, fixed hash salt), so two runs give byte-identical files.
+
+Lines are thinned to what the figure can show before they are drawn (``decimate.minmax_decimate``,
+min/max per column at twice the PNG resolution, so peaks survive): a run's 10⁴–10⁵ samples per
+line become a few thousand vertices and each figure draws and saves in a fraction of a second.
+``decimate=False`` draws every sample (the reference the regression test compares against).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from matplotlib.figure import Figure
 from fahex_analysis.errors import ConfigError, EmptyWindowError
 from fahex_analysis.flightlog import FlightLog, RunId
 from fahex_analysis.metrics.signals import ErrorSignals, error_signals
+from fahex_analysis.report.decimate import minmax_decimate
 
 if TYPE_CHECKING:
     from matplotlib.typing import RcKeyType
@@ -36,6 +42,9 @@ Window = tuple[str, float, float]  # (label, t_start_s, t_end_s)
 COLUMN_WIDTH_IN = 3.5
 PAGE_WIDTH_IN = 7.16
 PNG_DPI = 200
+# Decimation columns per inch of axes width: twice the PNG's pixels, so a 400 dpi PNG or the PDF
+# at twice its printed size still shows every extreme.
+DECIMATE_COLUMNS_PER_IN = 2 * PNG_DPI
 
 WINDOW_COLORS: Mapping[str, str] = MappingProxyType(
     {"roll": "#f5d000", "pitch": "#4caf50", "yaw": "#e53935", "load": "#9e9e9e", "gust": "#42a5f5"}
@@ -249,18 +258,34 @@ def min_span(ax: Axes, span: float) -> None:
         ax.set_ylim(mid - 0.5 * span, mid + 0.5 * span)
 
 
+def _columns(width_in: float, ncols: int, decimate: bool) -> int | None:
+    """Decimation columns of one axes of ``ncols`` across ``width_in`` (None: no thinning)."""
+    return max(1, int(width_in / ncols * DECIMATE_COLUMNS_PER_IN)) if decimate else None
+
+
+def _line(ax: Axes, x: npt.ArrayLike, y: npt.ArrayLike, columns: int | None, **kw: Any) -> None:
+    """``ax.plot(x, y, **kw)`` of the line thinned to ``columns`` min/max columns (None: as is)."""
+    if columns is not None:
+        x, y = minmax_decimate(x, y, columns)
+    ax.plot(x, y, **kw)
+
+
 def _case_title(case: Case) -> str:
     _, ctrl, cond = case
     return f"{_CONTROLLER_LABEL.get(ctrl, ctrl.upper())} {cond}"
 
 
-def _plot_attitude(ax: Axes, s: RunSeries, axes_idx: Sequence[int], legend: bool) -> None:
+def _plot_attitude(
+    ax: Axes, s: RunSeries, axes_idx: Sequence[int], legend: bool, columns: int | None
+) -> None:
     names = ("roll", "pitch", "yaw")
     for i in axes_idx:
-        ax.plot(s.t_s, s.attitude_rpy_deg[:, i], color=_AXIS_COLORS[i], label=names[i])
-        ax.plot(
+        _line(ax, s.t_s, s.attitude_rpy_deg[:, i], columns, color=_AXIS_COLORS[i], label=names[i])
+        _line(
+            ax,
             s.t_s,
             s.attitude_ref_rpy_deg[:, i],
+            columns,
             color=_AXIS_COLORS[i],
             linestyle="--",
             linewidth=0.6,
@@ -271,9 +296,16 @@ def _plot_attitude(ax: Axes, s: RunSeries, axes_idx: Sequence[int], legend: bool
         ax.legend(loc="upper right", ncol=2)
 
 
-def _plot_position_error(ax: Axes, s: RunSeries, legend: bool) -> None:
+def _plot_position_error(ax: Axes, s: RunSeries, legend: bool, columns: int | None) -> None:
     for i, name in enumerate(("x", "y", "z")):
-        ax.plot(s.t_s, s.position_error_xyz_m[:, i], color=_AXIS_COLORS[i], label=f"e_{name}")
+        _line(
+            ax,
+            s.t_s,
+            s.position_error_xyz_m[:, i],
+            columns,
+            color=_AXIS_COLORS[i],
+            label=f"e_{name}",
+        )
     min_span(ax, 0.01)
     if legend:
         ax.legend(loc="upper right", ncol=3)
@@ -305,9 +337,11 @@ def figure_exp1(
     windows: Mapping[Case, Sequence[Window]] | None = None,
     *,
     zoom_s: tuple[float, float] = (-0.25, 1.5),
+    decimate: bool = True,
 ) -> Figure:
     """Figure 1: 4 columns (GEO/INDI × nominal/cf0.5) × 4 rows; ``zoom_s`` around the +8° step."""
     wins = windows or {}
+    columns = _columns(PAGE_WIDTH_IN, 4, decimate)
     cases: list[Case] = [
         ("exp1", "geo", "nominal"),
         ("exp1", "indi", "nominal"),
@@ -327,9 +361,9 @@ def figure_exp1(
                 continue
             w = wins.get(case, ())
             legend = col == 0
-            _plot_attitude(axs[0, col], s, (0, 1), legend)
-            _plot_attitude(axs[1, col], s, (2,), legend)
-            _plot_position_error(axs[2, col], s, legend)
+            _plot_attitude(axs[0, col], s, (0, 1), legend, columns)
+            _plot_attitude(axs[1, col], s, (2,), legend, columns)
+            _plot_position_error(axs[2, col], s, legend, columns)
             for row in range(3):
                 shade_windows(axs[row, col], w)
                 if row:
@@ -341,12 +375,19 @@ def figure_exp1(
             else:
                 lo, hi = t_step + zoom_s[0], t_step + zoom_s[1]
                 sel = (s.t_s >= lo) & (s.t_s <= hi)
-                zoom.plot(
-                    s.t_s[sel], s.attitude_rpy_deg[sel, 0], color=_AXIS_COLORS[0], label="roll"
+                _line(
+                    zoom,
+                    s.t_s[sel],
+                    s.attitude_rpy_deg[sel, 0],
+                    columns,
+                    color=_AXIS_COLORS[0],
+                    label="roll",
                 )
-                zoom.plot(
+                _line(
+                    zoom,
                     s.t_s[sel],
                     s.attitude_ref_rpy_deg[sel, 0],
+                    columns,
                     color=_AXIS_COLORS[0],
                     linestyle="--",
                     linewidth=0.6,
@@ -367,10 +408,14 @@ def figure_exp1(
 
 
 def figure_exp2(
-    series: Mapping[Case, RunSeries], windows: Mapping[Case, Sequence[Window]] | None = None
+    series: Mapping[Case, RunSeries],
+    windows: Mapping[Case, Sequence[Window]] | None = None,
+    *,
+    decimate: bool = True,
 ) -> Figure:
     """Figure 2: columns GEO, INDI × rows attitude, position error, rotor speeds; load shaded."""
     wins = windows or {}
+    columns = _columns(PAGE_WIDTH_IN, 2, decimate)
     with _style():
         fig = _new_figure(PAGE_WIDTH_IN, 4.6)
         axs = fig.subplots(3, 2, squeeze=False, sharex="col")
@@ -383,13 +428,15 @@ def figure_exp2(
                     _no_data(axs[row, col], _case_title(case))
                 continue
             legend = col == 0
-            _plot_attitude(axs[0, col], s, (0, 1, 2), legend)
-            _plot_position_error(axs[1, col], s, legend)
+            _plot_attitude(axs[0, col], s, (0, 1, 2), legend, columns)
+            _plot_position_error(axs[1, col], s, legend, columns)
             if s.t_rotor_s.size:
                 for i in range(6):
-                    axs[2, col].plot(
+                    _line(
+                        axs[2, col],
                         s.t_rotor_s,
                         s.rotor_speed_rad_s[:, i],
+                        columns,
                         color=_ROTOR_COLORS[i],
                         linewidth=0.6,
                         label=f"{i + 1}",
@@ -410,10 +457,14 @@ def figure_exp2(
 
 
 def figure_exp3(
-    series: Mapping[Case, RunSeries], windows: Mapping[Case, Sequence[Window]] | None = None
+    series: Mapping[Case, RunSeries],
+    windows: Mapping[Case, Sequence[Window]] | None = None,
+    *,
+    decimate: bool = True,
 ) -> Figure:
     """Figure 3: 2 × 2 (columns no gust / gust, rows GEO / INDI), attitude ref vs measured."""
     wins = windows or {}
+    columns = _columns(PAGE_WIDTH_IN, 2, decimate)
     with _style():
         fig = _new_figure(PAGE_WIDTH_IN, 3.6)
         axs = fig.subplots(2, 2, squeeze=False, sharey=True)
@@ -427,7 +478,7 @@ def figure_exp3(
                 if s is None:
                     _no_data(ax, _case_title(case))
                     continue
-                _plot_attitude(ax, s, (0, 1, 2), row == 0 and col == 0)
+                _plot_attitude(ax, s, (0, 1, 2), row == 0 and col == 0, columns)
                 shade_windows(ax, wins.get(case, ()))
                 ax.grid(True)
             axs[row, 0].set_ylabel("attitude [deg]")
@@ -436,8 +487,11 @@ def figure_exp3(
     return fig
 
 
-def figure_exp4(series: Mapping[Case, RunSeries], *, condition: str = "50hz") -> Figure:
+def figure_exp4(
+    series: Mapping[Case, RunSeries], *, condition: str = "50hz", decimate: bool = True
+) -> Figure:
     """Figure 4: pitch error, roll error, position error norm at ``condition``, GEO vs INDI."""
+    columns = _columns(COLUMN_WIDTH_IN, 1, decimate)
     with _style():
         fig = _new_figure(COLUMN_WIDTH_IN, 4.0)
         axs = fig.subplots(3, 1, squeeze=False, sharex=True)[:, 0]
@@ -448,9 +502,9 @@ def figure_exp4(series: Mapping[Case, RunSeries], *, condition: str = "50hz") ->
                 continue
             present = True
             kw = {"color": _CONTROLLER_COLOR[ctrl], "label": _CONTROLLER_LABEL[ctrl]}
-            axs[0].plot(s.t_s, s.attitude_error_rpy_deg[:, 1], **kw)
-            axs[1].plot(s.t_s, s.attitude_error_rpy_deg[:, 0], **kw)
-            axs[2].plot(s.t_s, s.position_error_norm_m, **kw)
+            _line(axs[0], s.t_s, s.attitude_error_rpy_deg[:, 1], columns, **kw)
+            _line(axs[1], s.t_s, s.attitude_error_rpy_deg[:, 0], columns, **kw)
+            _line(axs[2], s.t_s, s.position_error_norm_m, columns, **kw)
         if not present:
             for ax in axs:
                 _no_data(ax, f"exp4 {condition}")
@@ -484,7 +538,11 @@ def _require(frame: pd.DataFrame, columns: Sequence[str], what: str) -> None:
 
 
 def figure_replay_residual(
-    logged: pd.DataFrame, recomputed: pd.DataFrame, *, title: str | None = None
+    logged: pd.DataFrame,
+    recomputed: pd.DataFrame,
+    *,
+    title: str | None = None,
+    decimate: bool = True,
 ) -> Figure:
     """Logged vs recomputed rotor command per rotor (frames with t, w_cmd_1..6 [rad/s]).
 
@@ -496,16 +554,26 @@ def figure_replay_residual(
     a = logged[cols].astype("float64").sort_values("t", kind="stable")
     b = recomputed[cols].astype("float64").sort_values("t", kind="stable")
     matched = pd.merge_asof(a, b, on="t", direction="nearest", suffixes=("_log", "_rep"))
+    columns = _columns(PAGE_WIDTH_IN, 2, decimate)
     with _style():
         fig = _new_figure(PAGE_WIDTH_IN, 4.2)
         axs = fig.subplots(3, 2, squeeze=False, sharex=True)
         for i, col in enumerate(_W_CMD):
             ax = axs[i // 2, i % 2]
             diff = matched[f"{col}_rep"] - matched[f"{col}_log"]
-            rms = float(np.sqrt(np.nanmean(np.square(diff.to_numpy(dtype=np.float64)))))
-            ax.plot(a["t"], a[col], color="0.2", label="logged")
-            ax.plot(
-                b["t"], b[col], color="#d62728", linestyle="--", linewidth=0.6, label="recomputed"
+            values = diff.to_numpy(dtype=np.float64)
+            values = values[np.isfinite(values)]  # all-NaN (no ESC telemetry): rms NaN, quietly
+            rms = float(np.sqrt(np.mean(np.square(values)))) if values.size else float("nan")
+            _line(ax, a["t"], a[col], columns, color="0.2", label="logged")
+            _line(
+                ax,
+                b["t"],
+                b[col],
+                columns,
+                color="#d62728",
+                linestyle="--",
+                linewidth=0.6,
+                label="recomputed",
             )
             ax.set_title(f"rotor {i + 1}: RMS residual {rms:.3g} rad/s")
             ax.grid(True)
@@ -527,6 +595,7 @@ def figure_disturbance(
     load_force_n: float = 4.905,
     load_moment_nm: float = 0.638,
     title: str | None = None,
+    decimate: bool = True,
 ) -> Figure:
     """Estimated disturbance wrench (t, fx, fy, fz [N], mx, my, mz [N·m]) vs the known load.
 
@@ -535,13 +604,14 @@ def figure_disturbance(
     """
     _require(wrench, ["t", *_WRENCH], "disturbance wrench frame")
     w = wrench[["t", *_WRENCH]].astype("float64").sort_values("t", kind="stable")
+    columns = _columns(COLUMN_WIDTH_IN, 1, decimate)
     with _style():
         fig = _new_figure(COLUMN_WIDTH_IN, 3.4)
         axs = fig.subplots(2, 1, squeeze=False, sharex=True)[:, 0]
         for i, name in enumerate(_WRENCH[:3]):
-            axs[0].plot(w["t"], w[name], color=_AXIS_COLORS[i], label=name)
+            _line(axs[0], w["t"], w[name], columns, color=_AXIS_COLORS[i], label=name)
         for i, name in enumerate(_WRENCH[3:]):
-            axs[1].plot(w["t"], w[name], color=_AXIS_COLORS[i], label=name)
+            _line(axs[1], w["t"], w[name], columns, color=_AXIS_COLORS[i], label=name)
         for ax, ref, unit in ((axs[0], load_force_n, "N"), (axs[1], load_moment_nm, "N·m")):
             for sign in (1.0, -1.0):
                 ax.axhline(
@@ -573,5 +643,12 @@ def save_figure(
     pdf, png = directory / f"{stem}.pdf", directory / f"{stem}.png"
     with _style():
         fig.savefig(pdf, format="pdf", metadata={"CreationDate": None, "ModDate": None})
-        fig.savefig(png, format="png", dpi=dpi, metadata={"Software": None})
+        # Laying out text and ticks is most of a save; the PDF's layout (in inches, so it holds
+        # at any dpi) is kept for the PNG instead of being made again.
+        engine = fig.get_layout_engine()
+        fig.set_layout_engine("none")
+        try:
+            fig.savefig(png, format="png", dpi=dpi, metadata={"Software": None})
+        finally:
+            fig.set_layout_engine(engine)
     return pdf, png

@@ -1,9 +1,12 @@
 """Write the report folder: metrics.csv/json, tables, figures, report.tex, index.html, report.pdf.
 
-``write_report`` is the one entry point. It builds everything in a temporary folder beside the
-target and swaps it in with renames at the end, so a failure (bad input, full disk, an exception
-anywhere) leaves either the previous report or nothing — never a half-written folder. It refuses
-to replace an existing non-empty folder that it did not write (no ``.fahex-report`` marker).
+``write_report`` is the one entry point. It builds everything in a staging folder beside the
+target and exchanges it with the old one in one rename at the end (``fahex_analysis.atomic``), so
+a failure (bad input, full disk, an exception anywhere, kill -9) leaves either the previous report
+or nothing — never a half-written folder; staging left by a killed run is removed by the next.
+It refuses to replace an existing non-empty folder that it did not write (no ``.fahex-report``
+marker). ``check_report_target`` makes that check alone, for callers that validate up front.
+OSError while writing becomes one ``OutputError`` line naming the path and the cause.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -25,6 +28,7 @@ from markupsafe import Markup
 from matplotlib.figure import Figure
 
 import fahex_analysis
+from fahex_analysis.atomic import check_output_dir, clean_stale, new_staging, swap_in, writing
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import CONDITIONS, CONTROLLERS, EXPERIMENTS
 from fahex_analysis.report import figures as figs
@@ -155,6 +159,19 @@ def format_float(value: float | None) -> str:
     return "" if value is None else repr(float(value))
 
 
+# A spreadsheet runs a cell that starts with one of these as a formula (CSV injection).
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_text(value: str) -> str:
+    """A text cell safe to open in a spreadsheet: a leading ``= + - @`` gets a ``'`` before it.
+
+    Identities fit the identity grammar and metric names are the project's own, so this only
+    ever fires on a string that slipped past them; numbers are written by ``format_float``.
+    """
+    return "'" + value if value.startswith(_FORMULA_START) else value
+
+
 def write_metrics_csv(metrics_df: pd.DataFrame, path: Path) -> Path:
     """Write metrics.csv: the contract columns in order, canonical row order, round-trip floats."""
     with path.open("w", newline="", encoding="utf-8") as fh:
@@ -163,9 +180,9 @@ def write_metrics_csv(metrics_df: pd.DataFrame, path: Path) -> Path:
         for rec in metrics_records(metrics_df):
             writer.writerow(
                 [
-                    *(rec[c] for c in METRICS_COLUMNS[:5]),
+                    *(csv_text(rec[c]) for c in METRICS_COLUMNS[:5]),
                     format_float(rec["value"]),
-                    rec["unit"],
+                    csv_text(rec["unit"]),
                     "" if rec["n_runs"] is None else rec["n_runs"],
                     "" if rec["n_samples"] is None else rec["n_samples"],
                 ]
@@ -435,18 +452,28 @@ def build_pdf(
 
     Returns (None, []) when ``pdflatex`` is not on PATH; a failed or timed-out compile gives
     (None, [one warning]) — never an exception. The PDF is reproducible (SOURCE_DATE_EPOCH=0).
+    Defence in depth (every string is escaped already): no ``\\write18`` shell escape, and TeX
+    may open files for reading and writing only below the working folder (``openin_any=p``,
+    ``openout_any=p``: no absolute paths, no ``..``, no dot files).
     """
     exe = shutil.which(pdflatex)
     if exe is None:
         return None, []
-    env = {**os.environ, "SOURCE_DATE_EPOCH": "0", "FORCE_SOURCE_DATE": "1"}
+    env = {
+        **os.environ,
+        "SOURCE_DATE_EPOCH": "0",
+        "FORCE_SOURCE_DATE": "1",
+        "openin_any": "p",
+        "openout_any": "p",
+        "shell_escape": "f",
+    }
     with tempfile.TemporaryDirectory(prefix="fahex-latex-") as tmp:
         work = Path(tmp)
         shutil.copy2(source_dir / "report.tex", work / "report.tex")
         for sub in ("tables", "figures"):
             if (source_dir / sub).is_dir():
                 shutil.copytree(source_dir / sub, work / sub)
-        cmd = [exe, "-interaction=nonstopmode", "-halt-on-error", "report.tex"]
+        cmd = [exe, "-no-shell-escape", "-interaction=nonstopmode", "-halt-on-error", "report.tex"]
         for _ in range(2):  # second pass resolves references
             try:
                 proc = subprocess.run(
@@ -476,31 +503,65 @@ def build_pdf(
 # --- atomic report folder -----------------------------------------------------------------------
 
 
-def _check_target(out_dir: Path) -> None:
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ConfigError(f"{out_dir}: exists and is not a folder; choose another output folder")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / MARKER).exists():
-        raise ConfigError(
-            f"{out_dir}: folder exists, is not empty and was not written by fahex-report "
-            f"(no {MARKER} marker); choose another output folder or remove it"
+def check_report_target(out_dir: Path | str) -> None:
+    """Refuse a report location before any work: a file, a foreign non-empty folder, read-only.
+
+    OutputError (one line) when ``out_dir`` exists and is not a folder, is a non-empty folder
+    without the ``.fahex-report`` marker, or its parent cannot be written.
+    """
+    check_output_dir(Path(out_dir).absolute(), marker=MARKER, tool="fahex-report")
+
+
+def _stage_report(
+    staging: Path,
+    metrics_df: pd.DataFrame,
+    series: Mapping[Case, RunSeries],
+    windows: Mapping[Case, Sequence[Window]],
+    extra_figures: Mapping[str, ExtraFigure | Figure] | None,
+    prov: Mapping[str, Any],
+    metrics_json_extra: Mapping[str, Any] | None,
+    opts: ReportOptions,
+    comparisons: ComparisonTable | None,
+) -> tuple[Path | None, list[str], list[Path], list[_FigureOut]]:
+    """Write every report file into ``staging``; (pdf, warnings, table paths, figures)."""
+    warnings: list[str] = []
+    (staging / MARKER).write_text(f"fahex-analysis {fahex_analysis.__version__}\n", "utf-8")
+    write_metrics_csv(metrics_df, staging / "metrics.csv")
+    doc = metrics_document(
+        metrics_df, provenance=prov, windows_by_case=windows, extra=metrics_json_extra
+    )
+    (staging / "metrics.json").write_text(dump_json(doc), encoding="utf-8")
+
+    tables = build_tables(metrics_df, opts.tables)
+    (staging / "tables").mkdir()
+    table_paths = []
+    for t in tables:
+        p = staging / "tables" / f"{t.spec.name}.tex"
+        p.write_text(render_table_tex(t, opts.tables), encoding="utf-8")
+        table_paths.append(p)
+    if comparisons is not None:
+        p = staging / "tables" / COMPARISON_FILE
+        p.write_text(render_comparison_tex(comparisons, opts.tables), encoding="utf-8")
+        table_paths.append(p)
+
+    (staging / "figures").mkdir()
+    figures_out = _write_figures(
+        staging / "figures", series, windows, dict(extra_figures or {}), opts
+    )
+    (staging / "report.tex").write_text(
+        render_report_tex(tables, figures_out, prov, opts, comparisons), encoding="utf-8"
+    )
+    write_index_html(
+        staging / "index.html",
+        render_index_html(tables, figures_out, prov, opts, comparisons),
+    )
+    pdf: Path | None = None
+    if opts.build_pdf:
+        pdf, pdf_warnings = build_pdf(
+            staging, pdflatex=opts.pdflatex, timeout_s=opts.latex_timeout_s
         )
-
-
-def _swap_in(staging: Path, out_dir: Path) -> None:
-    # os.replace cannot replace a non-empty folder on POSIX: move the old one aside first and
-    # put it back if the second rename fails.
-    if not out_dir.exists():
-        os.replace(staging, out_dir)
-        return
-    old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=out_dir.parent))
-    old.rmdir()
-    os.replace(out_dir, old)
-    try:
-        os.replace(staging, out_dir)
-    except BaseException:
-        os.replace(old, out_dir)
-        raise
-    shutil.rmtree(old, ignore_errors=True)
+        warnings.extend(pdf_warnings)
+    return pdf, warnings, table_paths, figures_out
 
 
 def write_report(
@@ -514,6 +575,7 @@ def write_report(
     metrics_json_extra: Mapping[str, Any] | None = None,
     options: ReportOptions | None = None,
     comparisons_df: pd.DataFrame | None = None,
+    before_swap: Callable[[], None] | None = None,
 ) -> ReportPaths:
     """Write the whole report folder atomically; return where everything is.
 
@@ -523,6 +585,8 @@ def write_report(
     ``provenance``: JSON-able dict (tool/log hashes …) recorded in metrics.json and the report;
     ``comparisons_df``: ``CampaignMetrics.compare()`` columns → ``tables/comparisons.tex``, its
     own section in report.tex and a table in index.html (nothing when it has no e_lon/e_pos rows).
+    ``before_swap``: called once everything is staged, just before the swap; when it raises,
+    the previous report stays (the CLI writes the expected-metrics file there).
     """
     opts = options or ReportOptions()
     target = Path(out_dir).absolute()
@@ -534,52 +598,28 @@ def write_report(
     comparisons = (
         None if comparisons_df is None else build_comparison_table(comparisons_df, opts.tables)
     )
-    _check_target(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
-    staging.chmod(0o755)  # mkdtemp creates 0700; the report folder is for sharing
-    try:
-        warnings: list[str] = []
-        (staging / MARKER).write_text(f"fahex-analysis {fahex_analysis.__version__}\n", "utf-8")
-        write_metrics_csv(metrics_df, staging / "metrics.csv")
-        doc = metrics_document(
-            metrics_df, provenance=prov, windows_by_case=windows, extra=metrics_json_extra
-        )
-        (staging / "metrics.json").write_text(dump_json(doc), encoding="utf-8")
-
-        tables = build_tables(metrics_df, opts.tables)
-        (staging / "tables").mkdir()
-        table_paths = []
-        for t in tables:
-            p = staging / "tables" / f"{t.spec.name}.tex"
-            p.write_text(render_table_tex(t, opts.tables), encoding="utf-8")
-            table_paths.append(p)
-        if comparisons is not None:
-            p = staging / "tables" / COMPARISON_FILE
-            p.write_text(render_comparison_tex(comparisons, opts.tables), encoding="utf-8")
-            table_paths.append(p)
-
-        (staging / "figures").mkdir()
-        figures_out = _write_figures(
-            staging / "figures", series, windows, dict(extra_figures or {}), opts
-        )
-        (staging / "report.tex").write_text(
-            render_report_tex(tables, figures_out, prov, opts, comparisons), encoding="utf-8"
-        )
-        write_index_html(
-            staging / "index.html",
-            render_index_html(tables, figures_out, prov, opts, comparisons),
-        )
-        pdf: Path | None = None
-        if opts.build_pdf:
-            pdf, pdf_warnings = build_pdf(
-                staging, pdflatex=opts.pdflatex, timeout_s=opts.latex_timeout_s
+    check_report_target(target)
+    clean_stale(target)
+    with writing(target, "cannot write the report; the previous report is unchanged"):
+        staging = new_staging(target)
+        try:
+            pdf, warnings, table_paths, figures_out = _stage_report(
+                staging,
+                metrics_df,
+                series,
+                windows,
+                extra_figures,
+                prov,
+                metrics_json_extra,
+                opts,
+                comparisons,
             )
-            warnings.extend(pdf_warnings)
-        _swap_in(staging, target)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+            if before_swap is not None:
+                before_swap()
+            swap_in(staging, target)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
 
     def moved(p: Path) -> Path:
         return target / p.relative_to(staging)

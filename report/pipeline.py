@@ -1,16 +1,18 @@
 """The product's main job: logs → ingest (cached) → metrics → report folder.
 
-``analyse_log`` is the per-run work (ingest, error signals, per-run metrics, the series a figure
-would plot); it runs in worker processes. ``build_report`` groups the results by case, picks the
-representative run of each case (the run whose mean position error is closest to the case
-median, ties to the lowest run index) and writes the report atomically.
+``analyse_log`` is the per-run work (ingest, error signals, per-run metrics); it runs in worker
+processes. ``build_report`` groups the results by case, picks the representative run of each case
+(the run whose mean position error is closest to the case median, ties to the lowest run index),
+makes the figure series of those runs only (from the cache) and writes the report atomically.
+Both record their stages' wall times (``LogAnalysis.timings``, ``ReportBuild.timings``).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +23,7 @@ from fahex_analysis.errors import ConfigError, FahexError
 from fahex_analysis.flightlog import FlightLog, RunId
 from fahex_analysis.ingest.load import group_by_run, load_flightlog
 from fahex_analysis.metrics import CampaignMetrics, RunMetrics, error_signals, run_metrics
+from fahex_analysis.metrics.signals import ErrorSignals
 from fahex_analysis.metrics.windows import Window as MetricWindow
 from fahex_analysis.replay import detect_windows, disturbance_wrench, replay, residual_report
 from fahex_analysis.report.definitions import REPRESENTATIVE_RUN_RULE
@@ -42,13 +45,14 @@ class LogAnalysis:
 
     run: RunId
     metrics: RunMetrics
-    series: RunSeries
+    series: RunSeries | None  # None: made by build_report if the run is drawn (cached runs)
     windows: tuple[Window, ...]
     log_hashes: dict[str, str]  # file name → sha256
     warnings: tuple[str, ...]
     paths: tuple[Path, ...] = ()
     residual: dict[str, object] | None = None  # replay of the flown controller vs the log
     detected: tuple[tuple[str, float, float], ...] = ()  # windows found by replay, not events
+    timings: dict[str, float] = field(default_factory=dict)  # stage → wall seconds
 
 
 @dataclass
@@ -60,6 +64,7 @@ class ReportBuild:
     campaign: CampaignMetrics
     log_hashes: dict[str, str]
     warnings: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)  # report stage → wall seconds
 
 
 def _shading(windows: Sequence[MetricWindow]) -> tuple[Window, ...]:
@@ -81,12 +86,14 @@ def analyse_flightlog(
     paths: tuple[Path, ...] = (),
     *,
     residuals: bool = False,
+    series: bool = True,
 ) -> LogAnalysis:
     """Per-run metrics, plotted series, shading windows and (``residuals``) replay residuals.
 
     Load (exp2) and gust (exp3) windows come from the log's events; without them, from the
     disturbance wrench that the replay estimates (``replay.detect_windows``). The replay runs
-    only when needed: for ``residuals`` or for such a detection.
+    only when needed: for ``residuals`` or for such a detection. ``series=False`` leaves the
+    figure series to ``build_report``, which makes them for the drawn runs only.
     """
     if log.run is None:
         sources = ", ".join(log_hashes) or "?"
@@ -102,7 +109,10 @@ def analyse_flightlog(
     detect = (run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off"))) or (
         run.experiment == "exp3" and not _has_events(log, ("gust_on", "gust_off"))
     )
-    if len(log.controller) and (residuals or detect):
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    # The condition first: a cached log then reads the wide controller table only if replayed.
+    if (residuals or detect) and len(log.controller):
         flown = replay(log, controller=run.controller)
         if residuals:
             residual = residual_report(flown, run.controller).summary()
@@ -112,22 +122,33 @@ def analyse_flightlog(
         if run.experiment == "exp3" and not _has_events(log, ("gust_on", "gust_off")):
             gusts = detect_windows(disturbance_wrench(flown, calibrate=True), "gust")
             detected = [("gust", float(w.t_start), float(w.t_end)) for w in gusts]
+    timings["replay"] = time.perf_counter() - start
+    start = time.perf_counter()
     signals = error_signals(log)  # computed once for the numbers and for the plots
     metrics = run_metrics(log, signals=signals, detected_loads=loads, detected_gusts=gusts)
-    series = run_series_from_flightlog(
-        log, t_start_s=metrics.window.t_start, t_end_s=metrics.window.t_end, signals=signals
-    )
+    timings["metrics"] = time.perf_counter() - start
+    start = time.perf_counter()
+    plotted = _series(log, metrics, signals) if series else None
+    timings["series"] = time.perf_counter() - start
     windows = _shading((*metrics.steps, *metrics.loads, *metrics.gusts))
     return LogAnalysis(
         run,
         metrics,
-        series,
+        plotted,
         windows,
         log_hashes,
         tuple(log.provenance.warnings),
         paths,
         residual,
         tuple(detected),
+        timings,
+    )
+
+
+def _series(log: FlightLog, metrics: RunMetrics, signals: ErrorSignals | None = None) -> RunSeries:
+    """The figure series of ``log`` over its evaluation window."""
+    return run_series_from_flightlog(
+        log, t_start_s=metrics.window.t_start, t_end_s=metrics.window.t_end, signals=signals
     )
 
 
@@ -137,10 +158,20 @@ def analyse_log(
     use_cache: bool = True,
     residuals: bool = False,
 ) -> LogAnalysis:
-    """Ingest one run's files (cached) and analyse it."""
+    """Ingest one run's files (cached) and analyse it.
+
+    With the cache, the figure series are left to ``build_report`` (only a few runs are drawn,
+    and it reads them back from the cache); without, they are made here from the log in hand.
+    """
+    start = time.perf_counter()
     log = load_flightlog(list(paths), cache_dir=cache_dir, use_cache=use_cache)
+    read_s = time.perf_counter() - start
     hashes = {Path(str(s["path"])).name: str(s["sha256"]) for s in log.provenance.sources}
-    return analyse_flightlog(log, hashes, paths, residuals=residuals)
+    analysis = analyse_flightlog(log, hashes, paths, residuals=residuals, series=not use_cache)
+    # Tables of a cached log are read on first use, so "read" here is the hashing, the cache
+    # lookup and the provenance; the Parquet reads fall in the stages that ask for them.
+    analysis.timings["read"] = read_s
+    return analysis
 
 
 @dataclass(frozen=True)
@@ -159,7 +190,10 @@ def _analyse_star(
     try:
         return analyse_log(*args)
     except FahexError as exc:
-        return LogFailure(args[0], str(exc))
+        message = str(exc)
+        if not any(p.name in message for p in args[0]):  # a stage's error names no file
+            message = f"{', '.join(str(p) for p in args[0])}: {message}"
+        return LogFailure(args[0], message)
 
 
 def analyse_logs(
@@ -171,10 +205,11 @@ def analyse_logs(
     residuals: bool = False,
     on_done: Callable[[LogAnalysis | LogFailure], None] | None = None,
 ) -> tuple[list[LogAnalysis], list[LogFailure]]:
-    """Analyse every run of ``paths`` (grouped by stem), in parallel when ``jobs`` > 1.
+    """Analyse every run of ``paths`` (grouped by folder and stem), in parallel when ``jobs`` > 1.
 
     Returns the analyses and the runs that failed (FahexError: broken log, missing signal, empty
-    window), so one bad file does not cost the report of the others.
+    window), so one bad file does not cost the report of the others. Same-named runs from
+    different folders are distinct flights: see ``_distinct_runs``.
     """
     groups = [tuple(g) for g in group_by_run(paths).values()]
     if not groups:
@@ -198,12 +233,77 @@ def analyse_logs(
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             for result in pool.map(_analyse_star, work):
                 take(result)
-    seen: dict[RunId, str] = {}
+    return _distinct_runs(results), failures
+
+
+def _files(analysis: LogAnalysis) -> str:
+    return ", ".join(str(p) for p in analysis.paths) or ", ".join(analysis.log_hashes)
+
+
+def _renumbered(analysis: LogAnalysis, run: RunId, warning: str) -> LogAnalysis:
+    return replace(
+        analysis,
+        run=run,
+        metrics=replace(analysis.metrics, run=run),
+        series=None if analysis.series is None else analysis.series._replace(run=run),
+        warnings=(*analysis.warnings, warning),
+    )
+
+
+def _distinct_runs(results: Sequence[LogAnalysis]) -> list[LogAnalysis]:
+    """Every flight once, under its own run number and its own log names.
+
+    Two runs with one identity are two flights (``fahex-report monday tuesday``, the same
+    campaign flown twice with the same file names): the later one (in the order given) becomes
+    the next free run number of its case, with a warning naming both. Exact copies (same
+    content) are one flight, counted once. Log names given by two runs are keyed by their path
+    in the provenance, so no log's hash hides another's.
+    """
+    used: dict[tuple[str, str, str], set[int]] = {}
     for r in results:
-        if r.run in seen:
-            raise ConfigError(f"run {r.run.stem} given twice ({seen[r.run]} and {r.log_hashes})")
-        seen[r.run] = str(r.log_hashes)
-    return results, failures
+        used.setdefault(r.run.case, set()).add(r.run.run)
+    first: dict[RunId, int] = {}
+    out: list[LogAnalysis] = []
+    for r in results:
+        if r.run not in first:
+            first[r.run] = len(out)
+            out.append(r)
+            continue
+        kept = out[first[r.run]]
+        if sorted(kept.log_hashes.values()) == sorted(r.log_hashes.values()):
+            note = f"{_files(r)}: same content as {_files(kept)}; counted once"
+            out[first[r.run]] = replace(kept, warnings=(*kept.warnings, note))
+            continue
+        number = max(used[r.run.case]) + 1
+        used[r.run.case].add(number)
+        run = RunId(*r.run.case, number)
+        first[run] = len(out)
+        out.append(
+            _renumbered(
+                r,
+                run,
+                f"{_files(r)} is also {r.run.stem}, like {_files(kept)} (another flight with "
+                f"the same identity): analysed as run {number} of its case",
+            )
+        )
+    names: dict[str, int] = {}
+    for r in out:
+        for name in r.log_hashes:
+            names[name] = names.get(name, 0) + 1
+    return [
+        r
+        if all(names[n] == 1 for n in r.log_hashes)
+        else replace(r, log_hashes={_log_key(r, n, names): h for n, h in r.log_hashes.items()})
+        for r in out
+    ]
+
+
+def _log_key(analysis: LogAnalysis, name: str, counts: dict[str, int]) -> str:
+    """``name``, or the path given for it when another run has a log of that name too."""
+    if counts[name] == 1:
+        return name
+    given = next((p for p in analysis.paths if p.name == name), None)
+    return str(given) if given is not None else str(Path(*analysis.paths[:1]).parent / name)
 
 
 def build_report(
@@ -214,8 +314,13 @@ def build_report(
     extra_provenance: dict[str, Any] | None = None,
     cache_dir: Path | None = None,
     use_cache: bool = True,
+    before_swap: Callable[[], None] | None = None,
 ) -> ReportBuild:
-    """Campaign statistics of ``analyses`` and, when ``out_dir`` is given, the report folder."""
+    """Campaign statistics of ``analyses`` and, when ``out_dir`` is given, the report folder.
+
+    ``before_swap``: passed to ``write_report`` (runs when the report is staged, before it
+    replaces the previous one; when it raises, the previous report stays).
+    """
     runs = sorted(analyses, key=lambda a: a.run)
     campaign = CampaignMetrics.from_runs([a.metrics for a in runs])
     metrics_df = campaign.to_pandas()
@@ -233,7 +338,12 @@ def build_report(
     for case, members in by_case.items():
         chosen = representative_run({a.run.run: a.metrics.e_pos.mean for a in members})
         representatives[case] = next(a for a in members if a.run.run == chosen)
-    series = {case: rep.series for case, rep in representatives.items()}
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    series = {
+        case: _drawn_series(rep, cache_dir, use_cache) for case, rep in representatives.items()
+    }
+    timings["series"] = time.perf_counter() - start
     windows = {case: rep.windows for case, rep in representatives.items()}
     provenance = {
         "tool": f"fahex-analysis {fahex_analysis.__version__}",
@@ -242,7 +352,10 @@ def build_report(
         **(extra_provenance or {}),
     }
     comparisons = campaign.compare()
-    extra = _replay_figures(representatives, cache_dir, use_cache)
+    start = time.perf_counter()
+    extra = _replay_figures(representatives, cache_dir, use_cache, warnings)
+    timings["replay_figures"] = time.perf_counter() - start
+    start = time.perf_counter()
     paths = write_report(
         out_dir,
         metrics_df=metrics_df,
@@ -261,20 +374,35 @@ def build_report(
         },
         options=options,
         comparisons_df=comparisons,
+        before_swap=before_swap,
     )
+    timings["write"] = time.perf_counter() - start  # figures, tables, LaTeX, HTML
     warnings.extend(paths.warnings)
-    return ReportBuild(paths, metrics_df, campaign, log_hashes, warnings)
+    return ReportBuild(paths, metrics_df, campaign, log_hashes, warnings, timings)
+
+
+def _drawn_series(rep: LogAnalysis, cache_dir: Path | None, use_cache: bool) -> RunSeries:
+    """The figure series of a drawn run: made in the analysis, or now from its (cached) log."""
+    if rep.series is not None:
+        return rep.series
+    if not rep.paths:
+        raise ValueError(f"{rep.run.stem}: an analysis without series needs its log paths")
+    log = load_flightlog(list(rep.paths), cache_dir=cache_dir, use_cache=use_cache)
+    return _series(log, rep.metrics)
 
 
 def _replay_figures(
     representatives: dict[Case, LogAnalysis],
     cache_dir: Path | None,
     use_cache: bool,
+    warnings: list[str] | None = None,
 ) -> dict[str, ExtraFigure]:
     """The replay residual of one representative run and exp2's disturbance wrench.
 
     The per-run work keeps only summaries; the two plotted runs are replayed again here from
     the (cached) ingest, which is cheaper than shipping every run's commands between processes.
+    A figure its run's data cannot give (a FahexError: no hover baseline, say) is left out with
+    a line naming the run in ``warnings``; the rest of the report does not depend on it.
     """
     figures: dict[str, ExtraFigure] = {}
     cases = sorted(c for c, rep in representatives.items() if rep.paths)
@@ -282,8 +410,14 @@ def _replay_figures(
         return figures
     first = representatives[cases[0]]
     log = load_flightlog(list(first.paths), cache_dir=cache_dir, use_cache=use_cache)
+    result = None
     if len(log.controller):
-        result = replay(log, controller=first.run.controller)
+        try:
+            result = replay(log, controller=first.run.controller)
+        except FahexError as exc:
+            if warnings is not None:
+                warnings.append(f"{first.run.stem}: figure replay_residual skipped: {exc}")
+    if result is not None:
         recomputed = result.get(first.run.controller).to_pandas(result.t)
         logged = log.controller[["t", *[f"w_cmd_{i}" for i in range(1, 7)]]]
         figures["replay_residual"] = ExtraFigure(
@@ -297,7 +431,13 @@ def _replay_figures(
         rep = representatives[case]
         log = load_flightlog(list(rep.paths), cache_dir=cache_dir, use_cache=use_cache)
         if len(log.controller):
-            wrench = disturbance_wrench(replay(log, controller=rep.run.controller), calibrate=True)
+            try:
+                flown = replay(log, controller=rep.run.controller)
+                wrench = disturbance_wrench(flown, calibrate=True)
+            except FahexError as exc:
+                if warnings is not None:
+                    warnings.append(f"{rep.run.stem}: figure disturbance_exp2 skipped: {exc}")
+                return figures
             loads = [w for w in rep.windows if w[0] == "load"]
             figures["disturbance_exp2"] = ExtraFigure(
                 figure_disturbance(wrench.to_pandas(), loads, title=rep.run.stem),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import math
 import re
+import unicodedata
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,10 +48,39 @@ _LATEX_SPECIAL_RE = re.compile("|".join(re.escape(c) for c in _LATEX_SPECIALS))
 _CONTROL_RE = re.compile(r"[\x00-\x08\x0b-\x1f\x7f]")
 
 
+@functools.lru_cache(maxsize=1)
+def _tex_unicode() -> frozenset[str]:
+    """The non-ASCII characters report.tex.j2 declares (``\\DeclareUnicodeCharacter``)."""
+    text = (TEMPLATE_DIR / "report.tex.j2").read_text(encoding="utf-8")
+    codes = re.findall(r"\\DeclareUnicodeCharacter\{([0-9A-Fa-f]+)\}", text)
+    return frozenset(chr(int(c, 16)) for c in codes)
+
+
+def _tex_settable(text: str) -> str:
+    # pdflatex stops at a character no loaded font or declaration covers (a 🚀 in a file name
+    # cost the whole PDF). Keep ASCII and the declared symbols; strip accents (é → e) and put
+    # "?" for the rest. Only the LaTeX sees this; HTML and JSON keep the original text.
+    if text.isascii():
+        return text
+    declared = _tex_unicode()
+    out = []
+    for ch in text:
+        if ch.isascii() or ch in declared:
+            out.append(ch)
+            continue
+        base = "".join(c for c in unicodedata.normalize("NFKD", ch) if c.isascii())
+        out.append(base if base.isprintable() and base else "?")
+    return "".join(out)
+
+
 def latex_escape(text: object) -> str:
-    """Escape a string (from a log, a file name, metadata) so LaTeX prints it verbatim."""
+    """Escape a string (from a log, a file name, metadata) so LaTeX prints it verbatim.
+
+    Characters pdflatex cannot set (emoji, CJK …) become ``?``; accented letters lose the accent.
+    """
     s = _CONTROL_RE.sub("", str(text))
     s = s.replace("\r\n", " ").replace("\n", " ").replace("\t", " ")
+    s = _tex_settable(s)
     return _LATEX_SPECIAL_RE.sub(lambda m: _LATEX_SPECIALS[m.group(0)], s)
 
 

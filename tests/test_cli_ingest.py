@@ -124,7 +124,8 @@ def test_jobs_and_progress_with_one_bad_run(
 
 def test_group_runs_by_stem(tmp_path: Path) -> None:
     paths = [tmp_path / "a.mcap", tmp_path / "a.tlog", tmp_path / "b.mcap"]
-    assert group_by_run(paths) == {"a": paths[:2], "b": paths[2:]}
+    # Keys are <folder>/<stem>: same-named files in other folders are other runs.
+    assert group_by_run(paths) == {str(tmp_path / "a"): paths[:2], str(tmp_path / "b"): paths[2:]}
 
 
 def test_real_logs_ingest_with_allow_missing(

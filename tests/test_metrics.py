@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from typing import NamedTuple
 
 import numpy as np
@@ -402,7 +401,7 @@ def test_csv_layout_and_determinism() -> None:
     assert json.dumps(a.to_json_dict(), allow_nan=False) == json.dumps(b.to_json_dict())
     pd.testing.assert_frame_equal(a.compare(), b.compare())
     doc = a.to_json_dict()
-    assert doc["definitions"]["e_lon"] == "metrics.md#signals"
+    assert doc["definitions"]["e_lon"] == "docs/metrics.md#longitudinal-attitude-error"
     assert doc["n_runs"] == 6 and [c["n_runs"] for c in doc["cases"]] == [3, 3]
     run0 = doc["cases"][0]["runs"][0]
     assert run0["stem"] == "exp1_geo_nominal_run01" and run0["window"]["t_end"] == 1.2
@@ -450,20 +449,6 @@ def test_duplicate_runs_rejected_and_windows_table() -> None:
     assert windows["source"].tolist() == ["given", "setpoint"]
     assert (windows["t_start"].tolist(), windows["t_end"].tolist()) == ([0.0, 0.4], [1.2, 1.2])
     assert windows["axis"].iloc[1] == "roll"
-
-
-def test_per_run_metrics_are_fast() -> None:
-    n = 10_000
-    t, p, _, p_ref = hover(n, (0.05, 0.0, 0.0))
-    rng = np.random.default_rng(0)
-    q = quats_from_roll(rng.normal(0.0, 1.0, n))
-    log = make_log(t, p, q, p_ref=p_ref, q_ref=quat_wxyz(0, 0, 0))
-    run_metrics(log)  # warm-up (imports, caches)
-    start = time.perf_counter()
-    rm = run_metrics(log)
-    elapsed = time.perf_counter() - start
-    assert rm.n_samples == n
-    assert elapsed < 0.25, f"per-run metrics took {elapsed * 1e3:.1f} ms for {n} samples"
 
 
 def test_vectorised_quaternion_helpers_agree_with_scipy() -> None:

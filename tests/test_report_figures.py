@@ -128,7 +128,7 @@ def exp_series() -> dict[tuple[str, str, str], RunSeries]:
         ("exp4", "geo", "50hz"),
         ("exp4", "indi", "50hz"),
     ]
-    return {c: _series(c, i) for i, c in enumerate(cases)}
+    return {c: _series(c, i) for i, c in enumerate(cases, start=1)}  # run numbers are ≥ 1
 
 
 def test_paper_figures_have_their_layouts_and_sizes() -> None:

@@ -1,15 +1,61 @@
-"""What every fahex command shares: one-line errors with exit code 2, --debug tracebacks."""
+"""What every fahex command shares: one-line errors with exit code 2, --debug tracebacks.
+
+Text that quotes a log (topic names, metadata, file names, reader messages) goes through
+``printable`` before it reaches the terminal, so a log cannot move the cursor, retitle the
+terminal or start a new line; outputs named after a log go through ``output_path``.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
 import traceback
+import unicodedata
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
-from fahex_analysis.errors import FahexError
+from fahex_analysis.errors import ConfigError, FahexError
 
 EXIT_USER_ERROR = 2
+# Bidirectional overrides and isolates reorder what follows them on screen ("Trojan source").
+_BIDI = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+# Leaves room for the ``.<name>.tmp-<pid>-<random>`` staging names beside an output (NAME_MAX 255).
+_MAX_NAME_BYTES = 200
+
+
+def _escape(char: str) -> str:
+    if char in _BIDI or unicodedata.category(char) in ("Cc", "Zl", "Zp"):
+        return char.encode("unicode_escape").decode("ascii")
+    return char
+
+
+def printable(text: str) -> str:
+    """``text`` with control characters (ESC, CR, LF, C1, bidi overrides …) shown as ``\\x1b``…"""
+    if text.isprintable():  # the common case, and isprintable is C-fast
+        return text
+    return "".join(_escape(c) for c in text)
+
+
+def output_path(root: Path, name: str) -> Path:
+    """``root / name`` for an output named after a log, refused unless it stays inside ``root``.
+
+    ``name`` must be one plain file name (no ``/``, ``..``, NUL, at most 200 bytes) and the
+    result must resolve inside ``root`` (a symbolic link out of it is refused too).
+    """
+    shown = repr(name[:60]) + ("…" if len(name) > 60 else "")
+    if (
+        name in ("", ".", "..")
+        or "/" in name
+        or "\\" in name
+        or "\0" in name
+        or len(name.encode("utf-8", "surrogateescape")) > _MAX_NAME_BYTES
+    ):
+        raise ConfigError(f"{shown} is not a plain file name to write inside {root}")
+    target = root / name
+    base = root.resolve()
+    if target.resolve().parent != base:
+        raise ConfigError(f"{target} resolves outside {root}; not written")
+    return target
 
 
 def run_command(
@@ -25,7 +71,7 @@ def run_command(
     except FahexError as exc:
         if getattr(args, "debug", False):
             traceback.print_exc()
-        print(f"{prog}: {exc}", file=sys.stderr)
+        print(f"{prog}: {printable(str(exc))}", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)

@@ -1,27 +1,45 @@
 """``fahex-ingest LOG… --out DIR``: logs → tidy tables (Parquet) with a summary of what was found.
 
-Files that share a stem (``exp2_indi_nominal_run01.mcap`` + ``.tlog``) are one run and are merged.
-Each run is written to ``DIR/<run-stem>/<table>.parquet`` + ``provenance.json``. By default a run
-must have every table replay needs (pose, imu, esc, state, setpoint); ``--allow-missing`` accepts
-foreign logs that lack some and lists what is missing in the summary instead.
+Files in one folder that share a stem (``exp2_indi_nominal_run01.mcap`` + ``.tlog``) are one run
+and are merged (one ROS log at most, plus flight-controller logs); same-named files in other
+folders are other runs. Each run is written to ``DIR/<run-stem>/<table>.parquet`` +
+``provenance.json``, where the stem is the run identity (``fahex_run`` metadata, file name or
+manifest; see ``docs/logs.md``) or, without one, the file's stem; a folder name that would leave
+``DIR`` is refused. Two logs of one call that would write the same folder are refused, naming both;
+neither is written. By default a run must have every table replay needs (pose, imu, esc, state,
+setpoint); ``--allow-missing`` accepts foreign logs that lack some and lists what is missing in the
+summary instead.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import shutil
 import sys
+import tempfile
 import traceback
 from collections.abc import Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import NamedTuple, TextIO
+from typing import TYPE_CHECKING, NamedTuple, TextIO
 
-import numpy as np
-
+from fahex_analysis.atomic import check_output_dir, swap_in, writing
+from fahex_analysis.cli.common import output_path, printable
+from fahex_analysis.cli.validate import (
+    check_config_file,
+    check_inputs,
+    check_jobs,
+    usable_cache_dir,
+)
 from fahex_analysis.errors import FahexError
 from fahex_analysis.flightlog import REQUIRED_TABLES, FlightLog
-from fahex_analysis.ingest.load import group_by_run
+from fahex_analysis.identity import log_stem
 from fahex_analysis.progress import Progress
+
+if TYPE_CHECKING:  # the ingest stage loads when a log is read, not for --help
+    from concurrent.futures import Future
+
+    import numpy as np
 
 PROG = "fahex-ingest"
 
@@ -29,24 +47,30 @@ PROG = "fahex-ingest"
 class RunJob(NamedTuple):
     """One run to ingest: its files (primary first as given) and options."""
 
-    stem: str
+    stem: str  # the group's label, ``<folder>/<file stem>`` (unique in one call)
     paths: tuple[Path, ...]
     out: Path
     topic_map: Path | None
     cache_dir: Path | None
     use_cache: bool
     allow_missing: bool
+    owner_pid: int = 0  # the fahex-ingest process, named in staging folders (0: this process)
 
 
 class RunResult(NamedTuple):
-    """What a worker sends back: the summary text, or the one-line error."""
+    """What a worker sends back: the summary text and staged folder, or the one-line error."""
 
-    stem: str
+    stem: str  # the job's label
     summary: str | None
     error: str | None
+    target: Path | None = None  # where the run goes: DIR/<run-stem>
+    staged: Path | None = None  # the finished folder beside it, moved in once all runs are done
+    files: tuple[Path, ...] = ()
 
 
 def _rate_hz(t: np.ndarray) -> float:
+    import numpy as np
+
     if t.size < 2:
         return float("nan")
     dt = np.diff(np.unique(t))
@@ -55,6 +79,8 @@ def _rate_hz(t: np.ndarray) -> float:
 
 def summarize(flightlog: FlightLog, stem: str) -> str:
     """Human-readable summary: run, topics, per-table counts/rates/gaps, clocks, warnings."""
+    import numpy as np
+
     prov = flightlog.provenance
     lines = [f"{stem}: run {flightlog.run.stem if flightlog.run else 'unknown'}"]
     for source in prov.sources:
@@ -91,7 +117,8 @@ def summarize(flightlog: FlightLog, stem: str) -> str:
                 f"drift {rec['drift_ppm']:.2f} ppm"
             )
     lines.extend(f"  warning: {w}" for w in prov.warnings)
-    return "\n".join(lines)
+    # Each line quotes the log (topics, warnings, paths): no control character reaches the tty.
+    return "\n".join(printable(line) for line in lines)
 
 
 def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
@@ -110,8 +137,15 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
             use_cache=job.use_cache,
             required=() if job.allow_missing else REQUIRED_TABLES,
         )
-        stem = flightlog.run.stem if flightlog.run is not None else job.stem
-        save_flightlog(flightlog, job.out / stem)
+        stem = flightlog.run.stem if flightlog.run is not None else log_stem(job.paths[0])
+        target = output_path(job.out, stem)
+        # Staged beside the target under the name atomic.clean_stale knows; moved in by ``main``
+        # once every run is known, so two logs with one identity never overwrite each other.
+        with writing(job.out):  # disk full, read-only … → one line naming the path
+            job.out.mkdir(parents=True, exist_ok=True)
+            pid = job.owner_pid or os.getpid()
+            staged = Path(tempfile.mkdtemp(prefix=f".{stem}.tmp-{pid}-", dir=job.out))
+            save_flightlog(flightlog, staged)
     except FahexError as exc:
         if not catch:
             raise
@@ -120,7 +154,7 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
         if not any(text.startswith(str(p)) for p in job.paths):
             text = f"{job.paths[0]}: {text}"
         return RunResult(job.stem, None, text)
-    return RunResult(stem, summarize(flightlog, stem), None)
+    return RunResult(job.stem, summarize(flightlog, stem), None, target, staged, job.paths)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -131,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         type=Path,
         metavar="LOG",
-        help="log files or ROS 2 bag folders; files sharing a stem form one run",
+        help="log files or ROS 2 bag folders; files sharing a folder and a stem form one run",
     )
     parser.add_argument(
         "--out",
@@ -174,6 +208,8 @@ def _run_all(jobs: list[RunJob], n_jobs: int, err: TextIO, debug: bool) -> list[
             results.append(ingest_run(job, catch=not debug))
             progress.advance()
         return results
+    from concurrent.futures import ProcessPoolExecutor, as_completed  # multiprocessing: ~20 ms
+
     with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs))) as pool:
         futures: dict[Future[RunResult], RunJob] = {pool.submit(ingest_run, j): j for j in jobs}
         for future in as_completed(futures):
@@ -183,12 +219,70 @@ def _run_all(jobs: list[RunJob], n_jobs: int, err: TextIO, debug: bool) -> list[
     return sorted(results, key=lambda r: order.get(r.stem, len(order)))
 
 
+def _move_in(results: list[RunResult]) -> list[RunResult]:
+    """Move each staged run to its folder; runs that would share one are refused, all of them.
+
+    Two logs of one call with the same identity (or, without one, the same file stem) would
+    overwrite each other: neither is written, and each error names the other's files.
+    """
+    claims: dict[Path, list[RunResult]] = {}
+    for result in results:
+        if result.error is None and result.target is not None:
+            claims.setdefault(result.target, []).append(result)
+    out: list[RunResult] = []
+    for result in results:
+        rivals = claims.get(result.target, []) if result.target is not None else []
+        if result.error is not None or result.staged is None or result.target is None:
+            out.append(result)
+        elif len(rivals) > 1:
+            shutil.rmtree(result.staged, ignore_errors=True)
+            others = " and ".join(", ".join(map(str, r.files)) for r in rivals if r is not result)
+            out.append(
+                RunResult(
+                    result.stem,
+                    None,
+                    f"{', '.join(map(str, result.files))}: same run {result.target.name} as "
+                    f"{others}; neither is written (rename one, fix its metadata, or ingest "
+                    "them into different --out folders)",
+                )
+            )
+        else:
+            swap_in(result.staged, result.target)
+            out.append(result)
+    return out
+
+
+def _remove_staging(out: Path, pid: int) -> None:
+    """Remove this process's staged runs that were not moved in (an error or interrupt)."""
+    if out.is_dir():
+        for leftover in out.glob(f".*.tmp-{pid}-*"):
+            shutil.rmtree(leftover, ignore_errors=True)
+
+
+def _validate(args: argparse.Namespace) -> None:
+    """Check the options and files before any work; the cache is dropped with a warning."""
+    check_jobs(args.jobs)
+    check_inputs(args.logs)
+    check_output_dir(args.out)
+    if args.topic_map is not None:
+        check_config_file(args.topic_map, "--topic-map")
+    if not args.no_cache:
+        warning = usable_cache_dir(args.cache_dir)
+        if warning is not None:
+            print(f"{PROG}: warning: {printable(warning)}", file=sys.stderr)
+            args.no_cache = True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns 0, or 2 when any log could not be ingested."""
     args = build_parser().parse_args(argv)
-    if args.jobs < 1:
-        print(f"{PROG}: --jobs must be at least 1, got {args.jobs}", file=sys.stderr)
+    try:
+        _validate(args)  # every option and file, before any log is read
+    except FahexError as exc:
+        print(f"{PROG}: {printable(str(exc))}", file=sys.stderr)
         return 2
+    from fahex_analysis.ingest.load import group_by_run
+
     jobs = [
         RunJob(
             stem,
@@ -198,6 +292,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.cache_dir,
             not args.no_cache,
             args.allow_missing,
+            os.getpid(),
         )
         for stem, paths in group_by_run(args.logs).items()
     ]
@@ -206,17 +301,21 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         load_topic_map(args.topic_map)  # fail once, before any worker starts
         # --debug runs in this process and stops at the first error, with its traceback.
-        results = _run_all(jobs, args.jobs, sys.stderr, args.debug)
+        staged = _run_all(jobs, args.jobs, sys.stderr, args.debug)
+        with writing(args.out):
+            results = _move_in(staged)
     except FahexError as exc:
         if args.debug:
             traceback.print_exc()
-        print(f"{PROG}: {exc}", file=sys.stderr)
+        print(f"{PROG}: {printable(str(exc))}", file=sys.stderr)
         return 2
+    finally:
+        _remove_staging(args.out, os.getpid())
     failed = False
     for result in results:
         if result.error is not None:
             failed = True
-            print(f"{PROG}: {result.error}", file=sys.stderr)
+            print(f"{PROG}: {printable(result.error)}", file=sys.stderr)
         elif result.summary is not None:
             print(result.summary)
     return 2 if failed else 0

@@ -1,7 +1,7 @@
 """fahex-replay: run GEO and/or INDI open-loop on a log; commands, residuals, disturbance wrench.
 
 Writes ``DIR/commands.parquet`` (t, controller, w_cmd_*, u_*, nu_*), ``DIR/wrench.parquet``
-(the spec's Δ with the model's c_f: t, fx, fy, fz [N], mx, my, mz [N·m], body axes),
+(docs/control.md#disturbance-wrench: Δ with the model's c_f: t, fx, fy, fz [N], mx, my, mz [N·m], body axes),
 ``DIR/wrench_calibrated.parquet`` (same columns, F1 and F2 scaled by the c_f ratio found at the
 hover baseline, i.e. the external wrench; absent when the log has no hover baseline),
 ``DIR/summary.json`` and, with ``--plot``, ``DIR/residual.png``. Two files rather than one with
@@ -19,41 +19,48 @@ import os
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-import pandas as pd
-
-from fahex_analysis.cli.common import run_command
+from fahex_analysis.atomic import check_output_dir, check_output_file, writing
+from fahex_analysis.cli.common import output_path, printable, run_command
+from fahex_analysis.cli.validate import check_finite, check_input
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import CONTROLLER_COLUMNS, REQUIRED_TABLES, FlightLog
-from fahex_analysis.ingest.load import load_flightlog
-from fahex_analysis.replay.disturbance import (
-    DisturbanceWrench,
-    detect_windows,
-    disturbance_wrench,
-    filter_delay_s,
-)
-from fahex_analysis.replay.engine import ControllerReplay, ReplayResult, replay
-from fahex_analysis.replay.residuals import ResidualReport, residual_report
+
+if TYPE_CHECKING:  # the stages load in _body (scipy, numba, pandas), not for --help
+    import pandas as pd
+
+    from fahex_analysis.replay.disturbance import DisturbanceWrench
+    from fahex_analysis.replay.engine import ControllerReplay, ReplayResult
+    from fahex_analysis.replay.residuals import ResidualReport
 
 PROG = "fahex-replay"
 
 
 def _atomic(path: Path, write: Callable[[Path], None]) -> None:
-    """Write via a temporary file in the same folder, then rename into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write via a temporary file in the same folder, then rename into place.
+
+    OSError (disk full, read-only, ``ulimit -f``) becomes one OutputError line; the previous
+    file stays.
+    """
+    path = output_path(path.parent, path.name)  # a plain name, not a link out of the folder
+    with writing(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        os.close(fd)
+        try:
+            write(Path(tmp))
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
 
 def controller_table(result: ReplayResult, rep: ControllerReplay) -> pd.DataFrame:
     """The recomputed signals in the controller-table layout (for MCAP)."""
+    import numpy as np
+    import pandas as pd
+
     out = rep.output
     data: dict[str, object] = {"t": result.t, "controller": rep.controller}
     data["rate_hz"] = np.full(len(result.t), rep.params.rate_hz)
@@ -81,15 +88,16 @@ def _write_mcap(result: ReplayResult, log: FlightLog, out: Path) -> list[Path]:
     paths = _mcap_paths(out, [c.controller for c in result.controllers])
     for rep in result.controllers:
         path = paths[rep.controller]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_run_mcap(
-            path,
-            {"controller": controller_table(result, rep)},
-            run=log.run,
-            metadata={"source": "fahex-replay"},
-            start_ns=start_ns,
-            topic_map={"controller": f"/replay/{rep.controller}/controller"},
-        )
+        with writing(path):  # write_run_mcap is atomic: the previous file stays on failure
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_run_mcap(
+                path,
+                {"controller": controller_table(result, rep)},
+                run=log.run,
+                metadata={"source": "fahex-replay"},
+                start_ns=start_ns,
+                topic_map={"controller": f"/replay/{rep.controller}/controller"},
+            )
     return list(paths.values())
 
 
@@ -103,9 +111,40 @@ def _plot(result: ReplayResult, log: FlightLog, path: Path) -> None:
     _atomic(path, lambda p: fig.savefig(p, format="png", dpi=150))
 
 
+# A flight controller's attitude loop runs at tens of Hz to a few kHz (this vehicle's at 500 Hz);
+# far above the logged sensor rates a replay only interpolates, and memory grows with the rate
+# (~3 KB per tick: 1e9 Hz asked for 33 GiB).
+RATE_RANGE_HZ = (1.0, 2000.0)
+
+
+def _validate(args: argparse.Namespace) -> None:
+    """Check the options and files before the log is read."""
+    check_input(args.log)
+    if args.rate is not None:
+        low, high = RATE_RANGE_HZ
+        check_finite("--rate", args.rate, low=low, high=high, unit="Hz")
+    if args.cf_scale is not None:
+        check_finite("--cf-scale", args.cf_scale, low=0.0, low_open=True, high=100.0)
+    check_output_dir(args.out)
+    if args.mcap is not None:
+        kinds = ["geo", "indi"] if args.controller == "both" else [args.controller]
+        for path in _mcap_paths(args.mcap, kinds).values():
+            check_output_file(path, "--mcap file")
+
+
 def _body(args: argparse.Namespace) -> int:
-    if not args.log.exists():
-        raise ConfigError(f"log not found: {args.log}")
+    _validate(args)
+    import numpy as np
+
+    from fahex_analysis.ingest.load import load_flightlog
+    from fahex_analysis.replay.disturbance import (
+        detect_windows,
+        disturbance_wrench,
+        filter_delay_s,
+    )
+    from fahex_analysis.replay.engine import replay
+    from fahex_analysis.replay.residuals import residual_report
+
     # Foreign logs lack tables replay cannot do without: replay names them all in one line.
     log = load_flightlog(args.log, required=() if args.allow_missing else REQUIRED_TABLES)
     result = replay(
@@ -116,7 +155,8 @@ def _body(args: argparse.Namespace) -> int:
         injected_noise=not args.no_injected_noise,
     )
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    with writing(out):
+        out.mkdir(parents=True, exist_ok=True)
     commands = result.to_pandas()
     _atomic(out / "commands.parquet", lambda p: commands.to_parquet(p, index=False))
     wrench = disturbance_wrench(result)
@@ -178,7 +218,7 @@ def _body(args: argparse.Namespace) -> int:
         _plot(result, log, out / "residual.png")
     written = _write_mcap(result, log, args.mcap) if args.mcap else []
 
-    print(f"{result.label}: {len(result.t)} ticks, flown {result.flown or 'unknown'}")
+    print(printable(f"{result.label}: {len(result.t)} ticks, flown {result.flown or 'unknown'}"))
     for r in reports:
         if result.flown is not None and r.controller != result.flown:
             # The other controller is a counterfactual: differing from the log is the point.
@@ -199,7 +239,7 @@ def _body(args: argparse.Namespace) -> int:
     for w in windows:
         print(f"  {w.kind} window {w.t_start:.3f}–{w.t_end:.3f} s, {w.force_n:.2f} N lateral")
     for p in written:
-        print(f"  wrote {p}")
+        print(printable(f"  wrote {p}"))
     return 0
 
 
@@ -223,7 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--rate",
         type=float,
         default=None,
-        help="controller rate [Hz]; inputs resampled, reference regenerated (default: logged)",
+        help="controller rate [Hz], 1 to 2000 (a flight controller's attitude loop); inputs "
+        "resampled, reference regenerated (default: logged)",
     )
     parser.add_argument(
         "--no-injected-noise",

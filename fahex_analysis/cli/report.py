@@ -10,6 +10,20 @@ Examples::
 A run that cannot be analysed (broken log, missing signal, empty window) is skipped with a
 one-line message and listed in metrics.json; ``--strict`` makes that fatal.
 
+The files of one run sit in one folder and share a stem (``run01.mcap`` + ``run01.tlog``).
+Same-named logs in different folders are different flights, never merged: ``fahex-report monday
+tuesday`` with identical names analyses both days, and a run whose identity is already taken
+becomes the next run number of its case (a warning names both files). An exact copy of a log
+(same content) is counted once.
+
+Every option and file is checked before any work (a malformed --check file, an --out that
+is a file or a foreign folder fail in a second). A run that exits non-zero writes nothing: with
+--check, the numbers are compared before the report is written, and on drift (exit 1) neither
+the report nor --write-expected is replaced — the previous ones stay, the diff is printed. An
+--check file recorded by another tool version is compared anyway, with a warning; another
+schema, a duplicate key or a value of the wrong type is refused. Two runs on one --out: the
+second is refused (lock file .<out>.lock beside it).
+
 Exit codes: 0 success, 1 the check found numbers outside tolerance, 2 bad input or options
 (or every run failed, or any with --strict).
 """
@@ -17,24 +31,29 @@ Exit codes: 0 success, 1 the check found numbers outside tolerance, 2 bad input 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import fahex_analysis
-from fahex_analysis.cli.common import run_command
+from fahex_analysis.atomic import check_output_file, output_lock, writing
+from fahex_analysis.cli.common import printable, run_command
+from fahex_analysis.cli.validate import (
+    check_finite,
+    check_input,
+    check_inputs,
+    check_jobs,
+    usable_cache_dir,
+)
 from fahex_analysis.errors import CheckError, ConfigError
 from fahex_analysis.flightlog import LOG_SUFFIXES
 from fahex_analysis.progress import Progress
-from fahex_analysis.report.expected import check_expected, format_diff_table, write_expected
-from fahex_analysis.report.outputs import ReportOptions
-from fahex_analysis.report.pipeline import (
-    LogAnalysis,
-    LogFailure,
-    analyse_logs,
-    build_report,
-)
+
+if TYPE_CHECKING:  # the stages (pandas, scipy.stats, matplotlib) load when used, not for --help
+    from fahex_analysis.report.pipeline import LogAnalysis, LogFailure
 
 PROG = "fahex-report"
 
@@ -73,7 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
     add("--no-report", action="store_true", help="compute metrics only (with --check/--write-…)")
     add("--no-pdf", action="store_true", help="do not run pdflatex even when it is installed")
     add("--write-expected", type=Path, default=None, help="record the metrics as expected values")
-    add("--check", type=Path, default=None, help="compare the metrics with an expected file")
+    add(
+        "--check",
+        type=Path,
+        default=None,
+        help="compare the metrics with an expected file (validated before any work; one "
+        "recorded by another tool version is compared with a warning)",
+    )
     add("--rtol", type=float, default=1e-6, help="relative tolerance of --check (default 1e-6)")
     add("--atol", type=float, default=1e-9, help="absolute tolerance of --check (default 1e-9)")
     add(
@@ -97,8 +122,7 @@ def expand_logs(paths: Sequence[Path]) -> list[Path]:
     """Files as given; folders (other than ROS 2 bag folders) searched recursively, sorted."""
     out: list[Path] = []
     for path in paths:
-        if not path.exists():
-            raise ConfigError(f"{path}: no such file or folder")
+        check_input(path)
         if path.is_dir() and not (path / "metadata.yaml").exists():
             found = sorted(p for p in path.rglob("*") if p.is_file() and p.suffix in LOG_SUFFIXES)
             if not found:
@@ -109,11 +133,55 @@ def expand_logs(paths: Sequence[Path]) -> list[Path]:
     return out
 
 
+def _validate(args: argparse.Namespace) -> tuple[list[Path], dict[str, Any] | None, bool]:
+    """Check every option and file before any work: (logs, expected document, use the cache)."""
+    from fahex_analysis.report.expected import read_expected, version_note
+    from fahex_analysis.report.outputs import check_report_target
+
+    check_jobs(args.jobs)
+    check_finite("--rtol", args.rtol, low=0.0)
+    check_finite("--atol", args.atol, low=0.0)
+    logs = expand_logs(check_inputs(args.logs))
+    expected = None
+    if args.check is not None:
+        expected = read_expected(args.check)
+        note = version_note(expected, fahex_analysis.__version__)
+        if note is not None:
+            print(f"{PROG}: warning: {args.check}: {note}", file=sys.stderr)
+    if args.write_expected is not None:
+        check_output_file(args.write_expected, "expected-metrics file")
+    if not args.no_report:
+        check_report_target(args.out)
+    use_cache = not args.no_cache
+    if use_cache:
+        warning = usable_cache_dir(args.cache_dir)
+        if warning is not None:
+            print(f"{PROG}: warning: {warning}", file=sys.stderr)
+            use_cache = False
+    return logs, expected, use_cache
+
+
 def _body(args: argparse.Namespace) -> int:
-    if args.jobs < 1:
-        raise ConfigError(f"--jobs must be ≥ 1, got {args.jobs}")
     start = time.monotonic()
-    logs = expand_logs(args.logs)
+    logs, expected, use_cache = _validate(args)
+    # Held from before the analysis until the swap, so a second run on the same --out is refused
+    # at once instead of both claiming to have written it.
+    lock = contextlib.nullcontext() if args.no_report else output_lock(args.out.absolute(), PROG)
+    with lock:
+        return _run(args, logs, expected, use_cache, start)
+
+
+def _run(
+    args: argparse.Namespace,
+    logs: list[Path],
+    expected: dict[str, Any] | None,
+    use_cache: bool,
+    start: float,
+) -> int:
+    from fahex_analysis.report.expected import check_expected, format_diff_table, write_expected
+    from fahex_analysis.report.outputs import ReportOptions
+    from fahex_analysis.report.pipeline import analyse_logs, build_report
+
     progress = Progress(len(logs), f"{PROG}: analysing", enabled=not args.quiet)
 
     def done(_: LogAnalysis | LogFailure) -> None:
@@ -123,54 +191,65 @@ def _body(args: argparse.Namespace) -> int:
         logs,
         jobs=args.jobs,
         cache_dir=args.cache_dir,
-        use_cache=not args.no_cache,
+        use_cache=use_cache,
         residuals=args.residuals,
         on_done=done,
     )
     for failure in failures:
-        print(f"{PROG}: skipped: {failure.message}", file=sys.stderr)
+        print(f"{PROG}: skipped: {printable(failure.message)}", file=sys.stderr)
     if failures and (args.strict or not analyses):
         what = "all logs failed" if not analyses else "--strict"
         raise CheckError(f"{len(failures)} of {len(failures) + len(analyses)} runs failed ({what})")
-    options = ReportOptions(build_pdf=not args.no_pdf)
-    out = None if args.no_report else args.out
     skipped = [{"files": [str(p) for p in f.paths], "problem": f.message} for f in failures]
-    build = build_report(
-        analyses,
-        out,
-        options=options,
-        cache_dir=args.cache_dir,
-        use_cache=not args.no_cache,
-        extra_provenance={"skipped_runs": skipped} if skipped else None,
-    )
-    for warning in build.warnings[:20]:
-        print(f"{PROG}: warning: {warning}", file=sys.stderr)
-    if len(build.warnings) > 20:
-        print(f"{PROG}: … {len(build.warnings) - 20} more warnings", file=sys.stderr)
-    status = 0
-    if args.write_expected is not None:
-        write_expected(
-            build.metrics_df,
-            args.write_expected,
-            tool_version=fahex_analysis.__version__,
-            log_hashes=build.log_hashes,
-        )
-        print(f"{PROG}: wrote {len(build.metrics_df)} expected numbers to {args.write_expected}")
-    if args.check is not None:
+    numbers = build_report(analyses, None)
+    if args.check is not None and expected is not None:
+        # Checked before anything is written: a drifting run (exit 1) leaves the previous report
+        # and expected file in place, so CI never publishes numbers it has just rejected.
         result = check_expected(
-            build.metrics_df,
+            numbers.metrics_df,
             args.check,
-            log_hashes=build.log_hashes,
+            log_hashes=numbers.log_hashes,
             rtol=args.rtol,
             atol=args.atol,
             match_logs_by=args.match_logs_by,
+            document=expected,
         )
-        if result.ok:
-            print(f"{PROG}: check passed: {result.summary()}")
-        else:
+        if not result.ok:
             print(format_diff_table(result, limit=50))
             print(f"{PROG}: check FAILED: {result.summary()}", file=sys.stderr)
-            status = 1
+            print(f"{PROG}: nothing written; the previous outputs are unchanged", file=sys.stderr)
+            return 1
+        print(f"{PROG}: check passed: {result.summary()}")
+
+    def record_expected() -> None:
+        if args.write_expected is None:
+            return
+        with writing(args.write_expected, "cannot write the expected-metrics file"):
+            write_expected(
+                numbers.metrics_df,
+                args.write_expected,
+                tool_version=fahex_analysis.__version__,
+                log_hashes=numbers.log_hashes,
+            )
+        print(f"{PROG}: wrote {len(numbers.metrics_df)} expected numbers to {args.write_expected}")
+
+    build = numbers
+    if args.no_report:
+        record_expected()
+    else:
+        build = build_report(
+            analyses,
+            args.out,
+            options=ReportOptions(build_pdf=not args.no_pdf),
+            cache_dir=args.cache_dir,
+            use_cache=use_cache,
+            extra_provenance={"skipped_runs": skipped} if skipped else None,
+            before_swap=record_expected,
+        )
+    for warning in build.warnings[:20]:
+        print(f"{PROG}: warning: {printable(warning)}", file=sys.stderr)
+    if len(build.warnings) > 20:
+        print(f"{PROG}: … {len(build.warnings) - 20} more warnings", file=sys.stderr)
     n_cases = len({a.run.case for a in analyses})
     where = f", report in {build.paths.root}" if build.paths is not None else ""
     print(
@@ -178,7 +257,7 @@ def _body(args: argparse.Namespace) -> int:
         + (f", {len(failures)} runs skipped" if failures else "")
         + f"{where} ({time.monotonic() - start:.1f} s)"
     )
-    return status
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -15,13 +15,17 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from fahex_analysis.atomic import check_output_dir, writing
 from fahex_analysis.cli.common import run_command
+from fahex_analysis.cli.validate import check_config_file, check_finite, check_jobs
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import CONTROLLERS, EXPERIMENTS
 from fahex_analysis.progress import Progress
-from fahex_analysis.sim.campaign import CampaignPlan, fly_campaign, plan_runs
-from fahex_analysis.sim.records import RunSummary
+
+if TYPE_CHECKING:
+    from fahex_analysis.sim.records import RunSummary
 
 PROG = "fahex-sim"
 
@@ -87,6 +91,17 @@ def _split(value: str | None) -> list[str] | None:
     return None if value is None else [v.strip() for v in value.split(",") if v.strip()]
 
 
+def _check_config(path: Path | None) -> None:
+    """Read and validate the vehicle/simulator TOML once, before any worker flies."""
+    from fahex_analysis.sim.params import load_sim_params
+    from fahex_analysis.vehicle import load_vehicle_config
+
+    if path is not None:
+        check_config_file(path, "--config")
+    load_vehicle_config(path)  # every bad key, one line each; a singular allocation too
+    load_sim_params(path)
+
+
 def _body(args: argparse.Namespace) -> int:
     if args.what == "campaign":
         experiments = list(EXPERIMENTS)
@@ -99,11 +114,16 @@ def _body(args: argparse.Namespace) -> int:
         )
     if args.runs < 1:
         raise ConfigError(f"--runs must be ≥ 1, got {args.runs}")
-    if args.jobs < 1:
-        raise ConfigError(f"--jobs must be ≥ 1, got {args.jobs}")
+    check_jobs(args.jobs)
+    check_finite("--duration-scale", args.duration_scale, low=0.0, low_open=True, high=100.0)
     conditions = _split(args.conditions)
     if conditions is not None and len(experiments) > 1:
         raise ConfigError("--conditions applies to a single experiment, not to a campaign")
+    _check_config(args.config)
+    check_output_dir(args.out)
+    # The simulator (numba, scipy.signal, the MCAP writer) loads here, not for --help.
+    from fahex_analysis.sim.campaign import CampaignPlan, fly_campaign, plan_runs
+
     specs = plan_runs(
         experiments,
         runs=args.runs,
@@ -124,7 +144,8 @@ def _body(args: argparse.Namespace) -> int:
         progress.advance(n)
 
     start = time.monotonic()
-    summaries = fly_campaign(plan, jobs=args.jobs, config_path=args.config, on_batch_done=done)
+    with writing(args.out):  # disk full, read-only … → one line; each log is written atomically
+        summaries = fly_campaign(plan, jobs=args.jobs, config_path=args.config, on_batch_done=done)
     diverged = [s.stem for s in summaries if s.diverged]
     sim_s = sum(s.duration_s for s in summaries)
     wall = time.monotonic() - start

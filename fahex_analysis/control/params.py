@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+import math
+from dataclasses import dataclass, field, fields, replace
 from typing import Literal
 
 from fahex_analysis.errors import ConfigError
@@ -12,19 +13,37 @@ ControllerKind = Literal["geo", "indi"]
 CONTROLLER_KINDS: tuple[ControllerKind, ...] = ("geo", "indi")
 
 
+def _require_positive(obj: object) -> None:
+    """ConfigError naming every field of the dataclass ``obj`` that is not finite and > 0."""
+    bad = [
+        f"{f.name} = {getattr(obj, f.name)!r}"
+        for f in fields(obj)  # type: ignore[arg-type]
+        if not (
+            isinstance(getattr(obj, f.name), int | float)
+            and not isinstance(getattr(obj, f.name), bool)
+            and 0 < getattr(obj, f.name) < math.inf
+        )
+    ]
+    if bad:
+        raise ConfigError(f"{type(obj).__name__}: must be finite and positive: {'; '.join(bad)}")
+
+
 @dataclass(frozen=True)
 class Gains:
-    """Error-controller gains, identical for both controllers (spec control.md §3)."""
+    """Error-controller gains, identical for both controllers (docs/control.md#gains)."""
 
     k_p: float = 16.0  # 1/s²
     k_v: float = 8.0  # 1/s
     k_q: float = 144.0  # 1/s²
     k_w: float = 24.0  # 1/s
 
+    def __post_init__(self) -> None:
+        _require_positive(self)
+
 
 @dataclass(frozen=True)
 class ReferenceParams:
-    """Reference-model parameters (spec control.md §2)."""
+    """Reference-model parameters (docs/control.md#reference-parameters)."""
 
     w_p: float = 2.0  # rad/s
     zeta_p: float = 1.0
@@ -37,6 +56,9 @@ class ReferenceParams:
     rate_max: float = 3.0  # rad/s
     accel_max: float = 40.0  # rad/s²
 
+    def __post_init__(self) -> None:
+        _require_positive(self)
+
 
 @dataclass(frozen=True)
 class FilterParams:
@@ -44,6 +66,9 @@ class FilterParams:
 
     w_c: float = 100.0  # rad/s
     zeta_c: float = 1.0
+
+    def __post_init__(self) -> None:
+        _require_positive(self)
 
 
 @dataclass(frozen=True)
@@ -61,8 +86,8 @@ class ControllerParams:
     def __post_init__(self) -> None:
         if self.kind not in CONTROLLER_KINDS:
             raise ConfigError(f"unknown controller '{self.kind}'; expected one of geo, indi")
-        if not self.rate_hz > 0:
-            raise ConfigError(f"controller rate must be positive, got {self.rate_hz} Hz")
+        if not 0 < self.rate_hz < math.inf:
+            raise ConfigError(f"controller rate must be positive and finite, got {self.rate_hz} Hz")
 
     @property
     def dt(self) -> float:

@@ -1,7 +1,7 @@
 """ROS 2 message definitions (``ros2msg`` text) of every type the lab's logs use.
 
 The texts are what ``ros2 bag record`` embeds in MCAP schemas (comments trimmed); the lab's own
-``fahex_msgs`` are exactly as in ``spec/logs.md``. ``schema_text`` builds the "schema with
+``fahex_msgs`` are exactly as in ``docs/logs.md#messages``. ``schema_text`` builds the "schema with
 dependencies" (the main definition, then each dependency after a ``====`` line and a
 ``MSG: pkg/Name`` line), and ``parse_schema`` reads such a text back into rosbags field
 definitions, which is how readers get types from the *embedded* schema rather than from these
@@ -82,7 +82,7 @@ MSG_DEFINITIONS: dict[str, str] = {
     ),
 }
 
-# Table name -> (default topic, message type) of the lab's recorder and the simulator (logs.md).
+# Table name -> (default topic, message type) of the lab's recorder and the simulator (docs/logs.md#topics).
 DEFAULT_TOPICS: dict[str, tuple[str, str]] = {
     "pose": ("/vrpn_mocap/fahex/pose", "geometry_msgs/msg/PoseStamped"),
     "imu": ("/fahex/imu", "sensor_msgs/msg/Imu"),

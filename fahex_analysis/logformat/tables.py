@@ -5,7 +5,7 @@ names of ``cdr.FixedLayout`` dtypes) to an array with one entry per message. The
 yields that directly, and per-message decoders flatten into the same shape, so every reader and
 the writer share these conversions.
 
-Conventions (``spec/platform.md``): quaternions scalar first in tables; Odometry twist is in the
+Conventions (``docs/platform.md#frames``): quaternions scalar first in tables; Odometry twist is in the
 child (body) frame while the ``state`` table's vx, vy, vz are world frame, so linear velocity is
 rotated with the message's own orientation; angular rates are body rates in both.
 """

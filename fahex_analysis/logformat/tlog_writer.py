@@ -7,8 +7,11 @@ the companion clock; the messages' own ``time_usec`` fields are on the flight-co
     t_fc_s = fc_offset_s + (1 + fc_drift_ppm·1e-6) · (t_companion_s − start_s),
 
 i.e. the flight controller reads ``fc_offset_s`` when the run starts and its oscillator runs
-``fc_drift_ppm`` fast. Tables carry ``t`` in seconds since ``start_ns`` on the companion clock
-(the FlightLog convention); vectors are converted ENU/FLU → NED/FRD as MAVLink defines them.
+``fc_drift_ppm`` fast. Its stamps are µs since boot (uint64 on the wire), so a flight controller
+booted before the recording has ``fc_offset_s > 0``; a negative flight-controller time cannot be
+written and is refused (ValueError) instead of wrapping around. Tables carry ``t`` in seconds
+since ``start_ns`` on the companion clock (the FlightLog convention); vectors are converted
+ENU/FLU → NED/FRD as MAVLink defines them.
 
 TIMESYNC follows the MAVLink protocol: the companion sends ``(tc1=0, ts1=now_ns)``; the flight
 controller answers ``(tc1=its own ns, ts1=echo)``. Both directions are recorded; the one-way link
@@ -83,9 +86,15 @@ class _Clock:
         self.rate = 1.0 + fc_drift_ppm * 1e-6
 
     def fc_ns(self, companion_ns: np.ndarray) -> np.ndarray:
-        """Flight-controller ns at companion ns (int64 arrays)."""
+        """Flight-controller ns at companion ns (int64 arrays); ValueError before its boot."""
         elapsed = (companion_ns - self.start_ns).astype(np.float64)
-        return self.offset_ns + np.round(elapsed * self.rate).astype(np.int64)
+        fc = self.offset_ns + np.round(elapsed * self.rate).astype(np.int64)
+        if fc.size and int(fc.min()) < 0:
+            raise ValueError(
+                f"flight-controller clock reads {int(fc.min()) / 1e9:.3f} s (before its boot); "
+                "time since boot is unsigned on the wire: pass fc_offset_s so that it stays ≥ 0"
+            )
+        return fc
 
 
 def _companion_ns(frame: pd.DataFrame, start_ns: int) -> np.ndarray:

@@ -91,7 +91,7 @@ def write_result(result: SimResult, path: Path, *, write_tlog: bool) -> None:
             path.with_suffix(".tlog"),
             {k: result.tables[k] for k in ("imu", "pose", "esc")},
             start_ns=result.start_ns,
-            fc_offset_s=-12.5,
+            fc_offset_s=12.5,
             fc_drift_ppm=40.0,
         )
 

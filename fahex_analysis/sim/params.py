@@ -1,15 +1,38 @@
-"""Simulator parameters: sensors, estimator, disturbances, integration. Defaults are the spec's
-*assumed* values (platform.md, experiments.md); a ``[sim]`` table in the vehicle TOML overrides any
-field by name (e.g. ``[sim] imu_accel_noise_density = 1e-4``)."""
+"""Simulator parameters: sensors, estimator, disturbances, integration. Defaults are the
+*assumed* values of docs/platform.md#sensors and docs/experiments.md; a ``[sim]`` table in the
+vehicle TOML overrides any field by name (e.g. ``[sim] imu_accel_noise_density = 1e-4``).
+Every value is validated (finite, the right sign, sensor rates dividing the physics rate)."""
 
 from __future__ import annotations
 
-import tomllib
+import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from fahex_analysis.errors import ConfigError
-from fahex_analysis.vehicle import default_config_path
+from fahex_analysis.vehicle import default_config_path, read_config_toml
+
+# Fields that must be > 0 (rates, time constants, lengths a formula divides by); the other
+# numbers must be ≥ 0, except the fan's position and direction (any finite vector).
+_POSITIVE = frozenset(
+    {
+        "physics_rate_hz",
+        "imu_rate_hz",
+        "vicon_rate_hz",
+        "esc_rate_hz",
+        "esc_rpm_quantum",
+        "load_takeup_w",
+        "load_release_tau",
+        "jet_width",
+        "jet_decay_length",
+        "turbulence_time_constant",
+        "air_density",
+    }
+)
+_SIGNED = frozenset({"fan_position", "fan_direction"})
+_NOISE_BASES = ("hover", "datasheet")
+# The RK4 step must resolve the motor lag and the sensor rates; beyond 100 kHz a run takes hours.
+PHYSICS_RATE_RANGE_HZ = (100.0, 100_000.0)
 
 
 @dataclass(frozen=True)
@@ -66,6 +89,11 @@ class SimParams:
     gust_event_fraction: float = 0.3  # gust_on/off when the wind exceeds this share of jet_speed
     air_density: float = 1.2  # kg/m³ (folded into the drag coefficients; kept for reference)
 
+    def __post_init__(self) -> None:
+        problems = sim_params_problems(self)
+        if problems:
+            raise ConfigError("simulator parameters: " + "; ".join(problems))
+
     def divisor(self, rate_hz: float) -> int:
         """Physics steps per period of ``rate_hz`` (must be an integer)."""
         ratio = self.physics_rate_hz / rate_hz
@@ -76,18 +104,99 @@ class SimParams:
         return round(ratio)
 
 
+def _is_real(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _field_problem(name: str, default: object, value: object) -> str | None:
+    """Why ``value`` cannot be field ``name`` whose default is ``default`` (None when it can)."""
+    if isinstance(default, str):
+        if value not in _NOISE_BASES:
+            return f"'{name}' must be one of {', '.join(_NOISE_BASES)}, got {value!r}"
+        return None
+    if isinstance(default, tuple):
+        if (
+            not isinstance(value, tuple | list)
+            or len(value) != len(default)
+            or not all(_is_real(v) for v in value)
+        ):
+            return f"'{name}' must be a list of {len(default)} numbers, got {value!r}"
+        numbers = [float(v) for v in value]
+    elif isinstance(default, int):
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            return f"'{name}' must be a non-negative integer, got {value!r}"
+        return None
+    else:
+        if not _is_real(value):
+            return f"'{name}' must be a number, got {value!r}"
+        numbers = [float(value)]  # type: ignore[arg-type]
+    if not all(math.isfinite(v) for v in numbers):
+        return f"'{name}' must be finite, got {value!r}"
+    if name in _POSITIVE and not all(v > 0 for v in numbers):
+        return f"'{name}' must be positive, got {value!r}"
+    if name not in _SIGNED and name not in _POSITIVE and not all(v >= 0 for v in numbers):
+        return f"'{name}' must be non-negative, got {value!r}"
+    if name == "fan_direction" and not any(numbers):
+        return f"'{name}' must not be the zero vector"
+    if name == "gust_event_fraction" and not numbers[0] < 1:
+        return f"'{name}' must be below 1, got {value!r}"
+    return None
+
+
+def sim_params_problems(params: SimParams) -> list[str]:
+    """Every invalid field of ``params``, one line each (empty when all are valid)."""
+    defaults = SimParams.__dataclass_fields__
+    problems = []
+    for name, f in defaults.items():
+        problem = _field_problem(name, f.default, getattr(params, name))
+        if problem is not None:
+            problems.append(problem)
+    if problems:
+        return problems
+    low, high = PHYSICS_RATE_RANGE_HZ
+    if not low <= params.physics_rate_hz <= high:
+        problems.append(
+            f"'physics_rate_hz' must be in [{low:g}, {high:g}] Hz, got {params.physics_rate_hz!r}"
+        )
+        return problems
+    for name in ("imu_rate_hz", "vicon_rate_hz", "esc_rate_hz"):
+        rate = float(getattr(params, name))
+        ratio = params.physics_rate_hz / rate
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            problems.append(
+                f"'{name}' = {rate:g} Hz does not divide physics_rate_hz = "
+                f"{params.physics_rate_hz:g} Hz"
+            )
+    return problems
+
+
 def load_sim_params(path: Path | None = None) -> SimParams:
-    """Defaults, overridden by the ``[sim]`` table of the vehicle TOML when present."""
+    """Defaults, overridden by the ``[sim]`` table of the vehicle TOML when present.
+
+    Every bad key is reported, all in one ConfigError line naming the file.
+    """
     path = default_config_path() if path is None else Path(path)
-    try:
-        raw = tomllib.loads(path.read_text()).get("sim", {})
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read simulator parameters: {exc}") from exc
+    raw = read_config_toml(path, "simulator parameters").get("sim", {})
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: [sim] must be a table, got {raw!r}")
     known = {f.name: f for f in fields(SimParams)}
+    problems: list[str] = []
     unknown = sorted(set(raw) - set(known))
     if unknown:
-        raise ConfigError(f"{path}: unknown [sim] keys: {', '.join(unknown)}")
+        problems.append(f"unknown [sim] keys: {', '.join(unknown)}")
     values: dict[str, object] = {}
     for key, value in raw.items():
+        if key not in known:
+            continue
+        problem = _field_problem(key, known[key].default, value)
+        if problem is not None:
+            problems.append(f"[sim] {problem}")
         values[key] = tuple(value) if isinstance(value, list) else value
-    return replace(SimParams(), **values)  # type: ignore[arg-type]
+    if problems:
+        raise ConfigError(f"{path}: " + "; ".join(problems))
+    try:
+        return replace(SimParams(), **values)  # type: ignore[arg-type]
+    except ConfigError as exc:
+        raise ConfigError(
+            f"{path}: [sim] {str(exc).removeprefix('simulator parameters: ')}"
+        ) from None

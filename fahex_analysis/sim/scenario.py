@@ -1,6 +1,6 @@
 """The five experiments as simulator scenarios: setpoint schedules, events, disturbances.
 
-Timings are the spec's simulator defaults (experiments.md, *assumed*); ``duration_scale`` < 1
+Timings are the simulator defaults of docs/experiments.md (*assumed*); ``duration_scale`` < 1
 shortens every hold for quick CI campaigns. The analysis never relies on these times: it finds
 phases from the logged setpoints and events.
 """
