@@ -136,11 +136,15 @@ def angular_rate_magnitude_imu(imu: pd.DataFrame) -> FloatArray:
 
 def angular_rate_from_pose(t_ns: IntArray, q_wxyz: FloatArray) -> tuple[IntArray, FloatArray]:
     """Body angular rate (rad/s, shape (N−1, 3)) at midpoints of consecutive attitude samples."""
-    from scipy.spatial.transform import Rotation  # ~0.3 s to import: only when a clock is fitted
+    # The project's quaternion code, not scipy's Rotation (~0.3 s to import on every ingest):
+    # the same normalise, compose, rotation-vector steps, equal to round-off.
+    from fahex_analysis.quaternion import quat_conjugate, quat_log, quat_multiply
 
-    r = Rotation.from_quat(q_wxyz, scalar_first=True)
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     dt = np.diff(t_ns).astype(np.float64) / 1e9
-    delta = (r[:-1].inv() * r[1:]).as_rotvec()
+    delta = quat_log(quat_multiply(quat_conjugate(q[:-1]), q[1:]))
     with np.errstate(divide="ignore", invalid="ignore"):
         w = delta / dt[:, None]
     mid = t_ns[:-1] + np.diff(t_ns) // 2
@@ -210,6 +214,26 @@ def _lag_samples(a: FloatArray, b: FloatArray, max_lag: int | None) -> tuple[flo
     overlap = float(min(np.count_nonzero(an), np.count_nonzero(bn))) or 1.0
     k, height = _peak(corr, lo, hi)
     return k - zero, height / overlap
+
+
+def _lag_samples_near(a: FloatArray, b: FloatArray, max_lag: int) -> tuple[float, float]:
+    """``_lag_samples(a, b, max_lag)`` of equal-length series, correlating only near lag 0.
+
+    The correlation at the 2·max_lag + 3 lags the peak search reads is summed directly
+    (``np.correlate``, O(n·max_lag)) instead of over every lag by FFT: the Vicon latency is
+    searched within ±100 ms, and scipy.fft costs ingest ~0.3 s to import. Equal to the FFT
+    result to round-off; falls back to it when the series are shorter than the lags.
+    """
+    n = len(a)
+    if len(b) != n or n < max_lag + 2:
+        return _lag_samples(a, b, max_lag)
+    an, bn = _normalised(a), _normalised(b)
+    pad = np.zeros(max_lag + 1)
+    # local[j] is the full correlation at lag j − (max_lag + 1), i.e. at index zero + lag.
+    local = np.correlate(np.concatenate((pad, an, pad)), bn, mode="valid")
+    overlap = float(min(np.count_nonzero(an), np.count_nonzero(bn))) or 1.0
+    k, height = _peak(np.asarray(local, dtype=np.float64), 1, len(local) - 1)
+    return k - (max_lag + 1), height / overlap
 
 
 def fit_xcorr(
@@ -327,13 +351,13 @@ def estimate_latency(
         raise ClockSyncError("pose and IMU overlap by less than 0.2 s; no latency estimate")
     a = _uniform(mid, rate_pose, t0, dt_ns, n)
     b = _uniform(t_imu, rate_imu, t0, dt_ns, n)
-    lag, quality = _lag_samples(a, b, int(max_lag_s * 1e9 / dt_ns))
+    lag, quality = _lag_samples_near(a, b, int(max_lag_s * 1e9 / dt_ns))
     if quality < MIN_CORRELATION:
         raise ClockSyncError(
             f"pose-derived and gyro angular rates do not correlate (peak {quality:.2f})"
         )
     halves = [
-        _lag_samples(a[sl], b[sl], int(max_lag_s * 1e9 / dt_ns))[0]
+        _lag_samples_near(a[sl], b[sl], int(max_lag_s * 1e9 / dt_ns))[0]
         for sl in (slice(0, n // 2), slice(n // 2, n))
     ]
     spread = float(np.std(halves)) / np.sqrt(2.0) * dt_ns / 1e9

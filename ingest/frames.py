@@ -23,15 +23,14 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial.transform import Rotation
+
+# scipy.spatial.transform (~0.3 s to import) loads inside the functions converting attitudes:
+# ingest of an ENU/FLU log (MCAP, ROS bags) never needs it.
 
 FloatArray = npt.NDArray[np.float64]
 
 T_NE: FloatArray = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 T_BF: FloatArray = np.diag([1.0, -1.0, -1.0])
-
-_R_NE = Rotation.from_matrix(T_NE)
-_R_BF = Rotation.from_matrix(T_BF)
 
 # |‖q‖ − 1| up to this is rounding of a unit quaternion (float32 fields give ~1e-7): left as is.
 QUATERNION_NORM_TOLERANCE = 1e-3
@@ -99,11 +98,14 @@ def _conjugate_frames(q_wxyz: npt.ArrayLike) -> FloatArray:
     finite = np.all(np.isfinite(q2), axis=1) & (np.linalg.norm(q2, axis=1) > 0.0)
     out = np.full(q2.shape, np.nan)
     if np.any(finite):
+        from scipy.spatial.transform import Rotation
+
         r = Rotation.from_quat(q2[finite], scalar_first=True)
+        r_ne, r_bf = Rotation.from_matrix(T_NE), Rotation.from_matrix(T_BF)
         # Not canonicalised: the product is bilinear, so a sign-continuous input stays continuous.
         # The overall −1 only picks the sign so identity maps to +(cos 45°, 0, 0, sin 45°);
         # applying the conjugation twice still returns the input exactly.
-        out[finite] = -(_R_NE * r * _R_BF).as_quat(scalar_first=True, canonical=False)
+        out[finite] = -(r_ne * r * r_bf).as_quat(scalar_first=True, canonical=False)
     return out[0] if single else out
 
 
@@ -129,5 +131,7 @@ def q_wxyz_from_euler_ned(
     out = np.full((angles.shape[0], 4), np.nan)
     finite = np.all(np.isfinite(angles), axis=1)
     if np.any(finite):
+        from scipy.spatial.transform import Rotation
+
         out[finite] = Rotation.from_euler("ZYX", angles[finite]).as_quat(scalar_first=True)
     return out

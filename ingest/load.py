@@ -51,6 +51,7 @@ from fahex_analysis.identity import log_stem, quote, run_id_from_metadata, run_i
 from fahex_analysis.ingest import clock
 from fahex_analysis.ingest.detect import ROS_FORMATS, LogFormat, detect_format
 from fahex_analysis.ingest.errtext import lost_data_note
+from fahex_analysis.ingest.quiet import captured_output
 from fahex_analysis.ingest.timeline import clean_table
 from fahex_analysis.ingest.topics import TopicMap
 from fahex_analysis.lazytables import LazyTables, TableReader
@@ -89,15 +90,17 @@ class Source:
 
 def _hash_file(path: Path, digest: Any) -> int:
     size = 0
-    with path.open("rb") as stream:
-        while block := stream.read(_HASH_BLOCK):
-            digest.update(block)
-            size += len(block)
+    with path.open("rb", buffering=0) as stream:
+        buf = bytearray(_HASH_BLOCK)
+        view = memoryview(buf)
+        while n := stream.readinto(buf):
+            digest.update(view[:n])
+            size += n
     return size
 
 
-def _source(path: Path) -> Source:
-    """Detect and hash ``path`` (a bare .db3 becomes its bag folder)."""
+def _locate(path: Path) -> tuple[Path, LogFormat]:
+    """Detect ``path``'s format (a bare .db3 becomes its bag folder)."""
     fmt = detect_format(path)
     if fmt is LogFormat.SQLITE:
         if not (path.parent / "metadata.yaml").is_file():
@@ -105,6 +108,11 @@ def _source(path: Path) -> Source:
                 path, "SQLite file without metadata.yaml beside it; pass the ROS 2 bag folder"
             )
         path, fmt = path.parent, LogFormat.ROS2
+    return path, fmt
+
+
+def _digest(path: Path) -> tuple[int, str]:
+    """(bytes, sha256 hex) of a file, or of a folder's files with their relative names."""
     digest = hashlib.sha256()
     if path.is_dir():
         size = 0
@@ -115,7 +123,45 @@ def _source(path: Path) -> Source:
         size = _hash_file(path, digest)
     if size == 0:
         raise LogFormatError(path, "file is empty")
-    return Source(path=path, format=fmt, size=size, sha256=digest.hexdigest())
+    return size, digest.hexdigest()
+
+
+def _source(path: Path) -> Source:
+    """Detect and hash ``path`` (a bare .db3 becomes its bag folder)."""
+    path, fmt = _locate(path)
+    size, sha256 = _digest(path)
+    return Source(path=path, format=fmt, size=size, sha256=sha256)
+
+
+class _Hashing:
+    """Hash input files in a thread while they are ingested (no cache: nothing needs it before).
+
+    sha256 runs at ~170–500 MB/s without SHA instructions (1.2 s for a 10-minute log) and
+    releases the GIL, so on a second core it costs no wall time. ``result`` joins the thread
+    and re-raises what hashing raised.
+    """
+
+    def __init__(self, paths: Sequence[Path]) -> None:
+        import threading
+
+        self.paths = list(paths)
+        self.digests: list[tuple[int, str]] = []
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, name="fahex-hash", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            self.digests = [_digest(p) for p in self.paths]
+        except BaseException as exc:  # re-raised in the caller's thread by ``result``
+            self.error = exc
+
+    def result(self) -> list[tuple[int, str]]:
+        """(bytes, sha256) per path, once hashing is done."""
+        self.thread.join()
+        if self.error is not None:
+            raise self.error
+        return self.digests
 
 
 def _read_source(
@@ -126,19 +172,31 @@ def _read_source(
         from fahex_analysis.ingest.ros_reader import read_ros_log
 
         return read_ros_log(source.path, topic_map, provenance, required=())
-    if source.format is LogFormat.TLOG:
-        from fahex_analysis.ingest.mavlink_reader import read_tlog
+    # pymavlink and pyulog print diagnostics about damaged records to stdout/stderr; those lines
+    # quote log bytes and would reach the terminal raw, so they are captured and counted instead.
+    with captured_output() as chatter:
+        if source.format is LogFormat.TLOG:
+            from fahex_analysis.ingest.mavlink_reader import read_tlog
 
-        return read_tlog(source.path, provenance)
-    if source.format is LogFormat.DATAFLASH:
-        from fahex_analysis.ingest.mavlink_reader import read_dataflash
+            tables = read_tlog(source.path, provenance)
+        elif source.format is LogFormat.DATAFLASH:
+            from fahex_analysis.ingest.mavlink_reader import read_dataflash
 
-        return read_dataflash(source.path, provenance)
-    if source.format is LogFormat.ULOG:
-        from fahex_analysis.ingest.ulog_reader import read_ulog
+            tables = read_dataflash(source.path, provenance)
+        elif source.format is LogFormat.ULOG:
+            from fahex_analysis.ingest.ulog_reader import read_ulog
 
-        return read_ulog(source.path, provenance)
-    raise LogFormatError(source.path, f"no reader for format '{source.format}'")
+            tables = read_ulog(source.path, provenance)
+        else:
+            raise LogFormatError(source.path, f"no reader for format '{source.format}'")
+    lines = chatter.lines()
+    if lines:
+        provenance.count(f"{source.format}.parser_messages", len(lines))
+        provenance.warn(
+            f"{source.path.name}: the {source.format} parser reported {len(lines)} problem(s), "
+            f"first: {quote(lines[0])}"
+        )
+    return tables
 
 
 # --------------------------------------------------------------------------- cache
@@ -191,8 +249,17 @@ def _write_parquet(frame: pd.DataFrame, path: Path) -> None:
     Float signals hardly ever repeat: pyarrow's dictionary attempt on them was ~3/4 of the write
     time and made the files larger. The columns, values and schema read back are unchanged.
     """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     dictionary = [str(c) for c in frame.columns if frame[c].dtype.kind not in "fc"]
-    frame.to_parquet(path, index=False, engine="pyarrow", use_dictionary=dictionary or False)
+    # What ``frame.to_parquet(path, index=False, engine="pyarrow")`` writes, byte for byte, but
+    # converted in this thread: pyarrow's conversion threads cost more than they gain here.
+    table = pa.Table.from_pandas(frame, preserve_index=False, nthreads=1)
+    if frame.attrs:
+        meta = {**(table.schema.metadata or {}), b"PANDAS_ATTRS": json.dumps(frame.attrs).encode()}
+        table = table.replace_schema_metadata(meta)
+    pq.write_table(table, str(path), compression="snappy", use_dictionary=dictionary or False)
 
 
 def save_flightlog(flightlog: FlightLog, out_dir: Path) -> Path:
@@ -631,7 +698,17 @@ def load_flightlog(
     topic_map = topic_map if topic_map is not None else TopicMap()
     cache_dir = Path(cache_dir) if cache_dir is not None else None
     required = tuple(required)
-    sources = [_source(p) for p in path_list]
+    hashing: _Hashing | None = None
+    located = [_locate(p) for p in path_list] if not use_cache else []
+    if located and all(path.is_file() for path, _fmt in located):
+        for path, _fmt in located:
+            if path.stat().st_size == 0:
+                raise LogFormatError(path, "file is empty")  # before any work, as when hashed
+        # No cache key to look up: hash beside the ingest; sizes and hashes are filled in below.
+        hashing = _Hashing([path for path, _fmt in located])
+        sources = [Source(path=p, format=f, size=0, sha256="") for p, f in located]
+    else:
+        sources = [_source(p) for p in path_list]
     _check_companions(sources)
     entry: Path | None = None
     damaged: str | None = None
@@ -648,7 +725,19 @@ def load_flightlog(
                 # Same contents, maybe other paths: report where the logs are now.
                 cached.provenance.sources = [s.record() for s in sources]
                 return _identified(cached, sources)
-    flightlog = _ingest(sources, topic_map, required)
+    try:
+        flightlog = _ingest(sources, topic_map, required)
+    except BaseException:
+        if hashing is not None:
+            hashing.thread.join()  # the ingest error is the one to report
+        raise
+    if hashing is not None:
+        digests = hashing.result()
+        sources = [
+            dataclasses.replace(s, size=size, sha256=sha)
+            for s, (size, sha) in zip(sources, digests, strict=True)
+        ]
+        flightlog.provenance.sources = [s.record() for s in sources]
     if entry is not None:
         try:  # the cache is optional: an unwritable one costs a warning, not the run
             entry.parent.mkdir(parents=True, exist_ok=True)

@@ -44,7 +44,6 @@ import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, ChunkIndex, Metadata, MetadataIndex, Schema
-from numpy.lib.stride_tricks import sliding_window_view
 from rosbags.typesys import Stores, get_typestore
 
 from fahex_analysis.errors import FahexError, LogFormatError, MissingSignalError
@@ -151,7 +150,8 @@ class _Bulk:
             name: self.records[name][: self.n] for name in self.records.dtype.names or ()
         }
         for path, value in self.layout.strings:
-            out[path] = np.full(self.n, value, dtype=object)
+            if self.prefixes is None or uses_field(self.prefixes, path):  # not frame ids
+                out[path] = np.full(self.n, value, dtype=object)
         return out
 
 
@@ -246,6 +246,20 @@ def _record(data: bytes, pos: int, end: int) -> tuple[int, int, int]:
 
 def _stream(data: bytes, start: int, stop: int) -> ReadDataStream:
     return ReadDataStream(BytesIO(data[start:stop]))
+
+
+def _windows(buf: npt.NDArray[np.uint8], width: int) -> npt.NDArray[np.uint8]:
+    """Every ``width``-byte window of ``buf`` as rows of a strided view (no copy).
+
+    What ``sliding_window_view(buf, width)`` gives, without its ~0.1 ms of argument checks,
+    which ran several times per chunk and channel. Row gathers from it copy whole rows with no
+    (n, width) index array.
+    """
+    if width == 0:
+        return np.zeros((len(buf) + 1, 0), dtype=np.uint8)  # empty payloads
+    if width > len(buf):
+        raise ValueError(f"window of {width} bytes in a buffer of {len(buf)}")
+    return np.ndarray((len(buf) - width + 1, width), np.uint8, buffer=buf, strides=(1, 1))
 
 
 @dataclass
@@ -479,6 +493,9 @@ class _McapWalker:
             del data
             offsets = None
             if plan.offsets is not None and plan.offsets:
+                if self._gather_indexed(inner, plan.offsets):
+                    del inner
+                    continue
                 offsets = np.unique(np.concatenate(list(plan.offsets.values())))
                 if offsets.max() + _MESSAGE_HEAD > len(inner):
                     offsets = None
@@ -669,8 +686,7 @@ class _McapWalker:
             offsets = offsets[keep]
             if len(offsets) == 0:
                 return 0
-        # Row gathers from a strided window view copy whole rows, with no (n, width) index array.
-        head = sliding_window_view(buf, _MESSAGE_HEAD)[offsets]
+        head = _windows(buf, _MESSAGE_HEAD)[offsets]
         ok = head[:, 0] == _OP_MESSAGE
         length = np.ascontiguousarray(head[:, 1:9]).view("<u8").ravel().astype(np.int64)
         ok &= (length >= _MESSAGE_HEAD - 9) & (offsets + 9 + length <= len(data))
@@ -691,37 +707,90 @@ class _McapWalker:
                 if warn:
                     self.orphans += int(sel.sum())
                 continue
+            self._hand(out, data, buf, offsets[sel], size[sel], log_ns[sel])
+        return len(offsets)
+
+    def _gather_indexed(self, data: bytes, by_channel: dict[int, npt.NDArray[np.int64]]) -> bool:
+        """Hand each channel the records its message index lists; False: walk by headers instead.
+
+        The fast path of an undamaged chunk: no sort of all offsets, no split by channel. Every
+        record is checked as ``_gather`` checks it (opcode, length inside the chunk) and must
+        carry the channel id its index names; on any doubt nothing is handed over and the
+        caller gathers the chunk through ``_gather``, which warns and skips what is damaged.
+        """
+        n_data = len(data)
+        buf = np.frombuffer(data, dtype=np.uint8)
+        if n_data < _MESSAGE_HEAD:
+            return False
+        heads = _windows(buf, _MESSAGE_HEAD)
+        todo: list[tuple[_Channel, npt.NDArray[np.int64], npt.NDArray[np.int64], Any]] = []
+        for cid, o in by_channel.items():
+            if not len(o):
+                continue
+            out = self._out(int(cid))
+            if out is None:
+                return False  # orphans: counted by the general path
+            if len(o) > 1 and not bool((o[1:] > o[:-1]).all()):
+                o = np.unique(o)  # record order, each record once (as the general path has it)
+            if int(o[0]) < 0 or int(o[-1]) + _MESSAGE_HEAD > n_data:
+                return False
+            head = heads[o]
+            length = np.ascontiguousarray(head[:, 1:9]).view("<u8").ravel()
+            channel = np.ascontiguousarray(head[:, 9:11]).view("<u2").ravel()
+            # uint64 compare first: a damaged huge length must not wrap when made int64.
+            ok = (head[:, 0] == _OP_MESSAGE) & (channel == cid) & (length <= n_data)
+            if not bool(ok.all()):
+                return False
+            length = length.astype(np.int64)
+            if not bool(((length >= _MESSAGE_HEAD - 9) & (o + 9 + length <= n_data)).all()):
+                return False
+            todo.append((out, o, length - (_MESSAGE_HEAD - 9), head))
+        for out, o, size, head in todo:
             if out.mode in (_SKIP, _FAILED):
                 continue
-            out.count += int(sel.sum())
-            if out.mode == _COUNT:
-                continue
-            o, s = offsets[sel], size[sel]
-            uniform = bool(len(s)) and bool((s == s[0]).all())
-            if out.mode == _BULK:
-                assert out.bulk is not None
-                if uniform:
-                    rows = sliding_window_view(buf, int(s[0]))[o + _MESSAGE_HEAD]
-                    try:
-                        out.bulk.add(out, rows, log_ns[sel])
-                        continue
-                    except NotFixedLayout:
-                        pass
-                if out.bulk.n:
-                    out.mode = _FAILED  # read again in a second pass, payload by payload
-                    continue
-                out.mode, out.bulk = _RAW, None
-            out.log_parts.append(log_ns[sel])
+            log_ns = np.ascontiguousarray(head[:, 15:23]).view("<u8").ravel().astype(np.int64)
+            self._hand(out, data, buf, o, size, log_ns)
+        return True
+
+    def _hand(
+        self,
+        out: _Channel,
+        data: bytes,
+        buf: npt.NDArray[np.uint8],
+        o: npt.NDArray[np.int64],
+        s: npt.NDArray[np.int64],
+        log_ns: npt.NDArray[np.int64],
+    ) -> None:
+        """Give one channel its message records (offsets ``o``, payload sizes ``s``) of a chunk."""
+        if out.mode in (_SKIP, _FAILED):
+            return
+        out.count += len(o)
+        if out.mode == _COUNT:
+            return
+        uniform = bool(len(s)) and bool((s == s[0]).all())
+        if out.mode == _BULK:
+            assert out.bulk is not None
             if uniform:
-                out.payload_parts.append(sliding_window_view(buf, int(s[0]))[o + _MESSAGE_HEAD])
-            else:
-                out.payload_parts.append(
-                    [
-                        data[a + _MESSAGE_HEAD : a + _MESSAGE_HEAD + b]
-                        for a, b in zip(o.tolist(), s.tolist(), strict=True)
-                    ]
-                )
-        return len(offsets)
+                rows = _windows(buf, int(s[0]))[o + _MESSAGE_HEAD]
+                try:
+                    out.bulk.add(out, rows, log_ns)
+                    return
+                except NotFixedLayout:
+                    pass
+            if out.bulk.n:
+                out.mode = _FAILED  # read again in a second pass, payload by payload
+                return
+            out.mode, out.bulk = _RAW, None
+        out.log_parts.append(log_ns)
+        if uniform:
+            out.payload_parts.append(_windows(buf, int(s[0]))[o + _MESSAGE_HEAD])
+        else:
+            out.payload_parts.append(
+                [
+                    data[a + _MESSAGE_HEAD : a + _MESSAGE_HEAD + b]
+                    for a, b in zip(o.tolist(), s.tolist(), strict=True)
+                ]
+            )
 
     def _out(self, cid: int) -> _Channel | None:
         if cid in self.out:

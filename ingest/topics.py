@@ -1,8 +1,8 @@
 """Which ROS topic carries which signal, and which message types are accepted for each.
 
-The defaults are the lab's recorder layout (``docs/logs.md#topics``); a config file can rename any entry
-with a ``[topics]`` TOML table. When a topic is absent from a log, readers look for the signal by
-message type instead (``ACCEPTED_TYPES``), which is how foreign logs (other topic names) ingest.
+The defaults are the lab's recorder layout (``docs/logs.md#topics``); a config file can rename any
+entry with a ``[topics]`` TOML table. When a topic is absent from a log, readers look for the signal
+by message type instead (``ACCEPTED_TYPES``), which is how foreign logs (other topic names) ingest.
 """
 
 from __future__ import annotations
@@ -52,8 +52,9 @@ class TopicMap(Mapping[str, str]):
 
 _TABLES: tuple[str, ...] = tuple(f.name for f in fields(TopicMap))
 
-# Message types accepted per table, preferred first (docs/logs.md#accepted-types). Only types the readers convert
-# are listed; searching by type picks the first topic carrying the most preferred type.
+# Message types accepted per table, preferred first (docs/logs.md#accepted-types). Only types the
+# readers convert are listed; searching by type picks the first topic carrying the most preferred
+# type.
 ACCEPTED_TYPES: dict[str, tuple[str, ...]] = {
     "pose": (
         "geometry_msgs/msg/PoseStamped",

@@ -20,7 +20,6 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-from scipy import stats
 
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.metrics.run_stats import RunMetrics, case_sort_key
@@ -57,6 +56,8 @@ def welch_interval(
     diff = float(np.mean(indi) - np.mean(geo))
     if np.var(indi) == 0.0 and np.var(geo) == 0.0:
         return (diff, diff, np.nan)
+    from scipy import stats  # 1 s to import: only when a comparison is made
+
     res = stats.ttest_ind(indi, geo, equal_var=False)
     ci = res.confidence_interval(confidence_level=confidence)
     return (float(ci.low), float(ci.high), float(res.pvalue))

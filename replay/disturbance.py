@@ -1,7 +1,7 @@
 """The disturbance / model-error wrench INDI measures, and load and gust windows found from it.
 
-Δ per tick (docs/control.md#disturbance-wrench), body axes, from INDI's filtered signals whichever controller flew
-(the log's IMU and ESC, without injected noise): force ``m a_f − F1 u0`` [N], torque
+Δ per tick (docs/control.md#disturbance-wrench), body axes, from INDI's filtered signals whichever
+controller flew (the log's IMU and ESC, without injected noise): force ``m a_f − F1 u0`` [N], torque
 ``J ω̇0 + ω × Jω − F2 u0`` [N·m], with the model (m, J, F1, F2) of the replay's parameters.
 
 Window detection (for logs without load/gust events): the lateral force excess ``|Δ_xy − b|``
@@ -122,7 +122,8 @@ def wrench_from_inputs(
 ) -> DisturbanceWrench:
     """Δ from per-tick inputs (T, ...) with INDI's filter at ``params``' rate and its model.
 
-    ``effectiveness_scale`` multiplies F1 and F2 (1: the model's Δ, as docs/control.md#disturbance-wrench defines it;
+    ``effectiveness_scale`` multiplies F1 and F2 (1: the model's Δ, as
+    docs/control.md#disturbance-wrench defines it;
     ``hover_effectiveness_scale``: Δ of a hover-calibrated model, i.e. the external wrench).
     """
     sig = filtered_signals(inputs, params)

@@ -635,6 +635,24 @@ def figure_disturbance(
 # --- saving -------------------------------------------------------------------------------------
 
 
+def _lay_out_for_pdf(fig: Figure) -> None:
+    """Run ``fig``'s layout engine once, measuring text as the PDF backend does (72 dpi, unhinted)."""
+    from matplotlib.backends.backend_pdf import FigureCanvasPdf
+
+    engine = fig.get_layout_engine()
+    if engine is None:
+        return
+    canvas, dpi = fig.canvas, fig.dpi
+    # The engine asks the figure's canvas for a renderer: with a PDF canvas it gets the PDF
+    # renderer savefig would use, so the layout is the one savefig's own pass would make.
+    FigureCanvasPdf(fig)
+    try:
+        engine.execute(fig)
+    finally:
+        fig.set_canvas(canvas)
+        fig.dpi = dpi
+
+
 def save_figure(
     fig: Figure, directory: Path, stem: str, *, dpi: int = PNG_DPI
 ) -> tuple[Path, Path]:
@@ -642,12 +660,17 @@ def save_figure(
     directory.mkdir(parents=True, exist_ok=True)
     pdf, png = directory / f"{stem}.pdf", directory / f"{stem}.png"
     with _style():
-        fig.savefig(pdf, format="pdf", metadata={"CreationDate": None, "ModDate": None})
-        # Laying out text and ticks is most of a save; the PDF's layout (in inches, so it holds
-        # at any dpi) is kept for the PNG instead of being made again.
+        # savefig with a layout engine draws the whole figure once more (renderer disabled)
+        # just to lay it out, for each file. Laying out once here and saving with no engine
+        # draws each file once; the PNG keeps the PDF's layout (in inches, so it holds at any
+        # dpi) instead of measuring its text again.
         engine = fig.get_layout_engine()
-        fig.set_layout_engine("none")
+        _lay_out_for_pdf(fig)
+        fig.set_layout_engine(None)
         try:
+            fig.savefig(
+                pdf, format="pdf", dpi=dpi, metadata={"CreationDate": None, "ModDate": None}
+            )
             fig.savefig(png, format="png", dpi=dpi, metadata={"Software": None})
         finally:
             fig.set_layout_engine(engine)

@@ -21,11 +21,13 @@ import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import pandas as pd
 from markupsafe import Markup
-from matplotlib.figure import Figure
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 import fahex_analysis
 from fahex_analysis.atomic import check_output_dir, clean_stale, new_staging, swap_in, writing
@@ -323,7 +325,7 @@ def _write_figures(
             )
         if any(name == stem for stem, _, _ in items):
             raise ConfigError(f"figure name {name!r} is already used by a paper figure")
-        fig, caption = (item, name) if isinstance(item, Figure) else item
+        fig, caption = item if isinstance(item, ExtraFigure) else (item, name)
         items.append((name, fig, caption))
     out = []
     for stem, fig, caption in items:

@@ -368,7 +368,8 @@ def test_real_mcap_custom_schemas() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# Alternative message types (docs/logs.md#accepted-types): px4_msgs on ROS 2 topics, TransformStamped, Odometry.
+# Alternative message types (docs/logs.md#accepted-types): px4_msgs on ROS 2 topics,
+# TransformStamped, Odometry.
 # Written by the mcap_ros2 writer (not the project's) with schemas defined here, in the real
 # px4_msgs field names and types, so the reader can only know them from the embedded schema.
 

@@ -115,7 +115,8 @@ def test_metrics_json_has_definitions_counts_windows_provenance(tmp_path: Path) 
         if (m["controller"], m["condition"], m["metric"], m["statistic"]) == key
     )
     assert rec["value"] is None  # NaN -> null, never an invalid JSON token
-    # Ids come from the metrics stage and point into docs/metrics.md (anchors: test_docs_references).
+    # Ids come from the metrics stage and point into docs/metrics.md (anchors checked by
+    # test_docs_references).
     assert rec["definition"] == "docs/metrics.md#position-error"
     assert doc["definitions"]["metrics"]["e_lon"]["unit"] == "deg"
     assert doc["provenance"]["sources"][0]["path"] == f"/logs/{NASTY}.mcap"

@@ -1,7 +1,8 @@
 """fahex-replay: run GEO and/or INDI open-loop on a log; commands, residuals, disturbance wrench.
 
 Writes ``DIR/commands.parquet`` (t, controller, w_cmd_*, u_*, nu_*), ``DIR/wrench.parquet``
-(docs/control.md#disturbance-wrench: Δ with the model's c_f: t, fx, fy, fz [N], mx, my, mz [N·m], body axes),
+(docs/control.md#disturbance-wrench: Δ with the model's c_f: t, fx, fy, fz [N], mx, my, mz
+[N·m], body axes),
 ``DIR/wrench_calibrated.parquet`` (same columns, F1 and F2 scaled by the c_f ratio found at the
 hover baseline, i.e. the external wrench; absent when the log has no hover baseline),
 ``DIR/summary.json`` and, with ``--plot``, ``DIR/residual.png``. Two files rather than one with

@@ -15,6 +15,7 @@ fall back to per-message (de)serialisation with rosbags.
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -99,27 +100,36 @@ class FixedLayout:
         size = self.size
         return [buf[i : i + size] for i in range(0, len(buf), size)]
 
+    @functools.cached_property
+    def _constant_bytes(self) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.uint8]]:
+        """Offsets of every constant byte in a payload, and the value each must hold."""
+        if not self.constants:
+            return np.zeros(0, np.intp), np.zeros(0, np.uint8)
+        where = np.concatenate([np.arange(o, o + len(d), dtype=np.intp) for o, d in self.constants])
+        want = np.frombuffer(b"".join(d for _, d in self.constants), dtype=np.uint8)
+        return where, want
+
     def decode_matrix(self, rows: npt.NDArray[np.uint8]) -> npt.NDArray[np.void]:
         """Decode an (n, size) uint8 matrix of payloads; NotFixedLayout when a constant differs."""
         if rows.ndim != 2 or rows.shape[1] != self.size:
             raise NotFixedLayout(
                 f"{self.typename}: payloads of {rows.shape[-1]} bytes, layout has {self.size}"
             )
-        for offset, data in self.constants:
-            want = np.frombuffer(data, dtype=np.uint8)
-            if not np.array_equal(
-                rows[:, offset : offset + len(data)],
-                np.broadcast_to(want, (rows.shape[0], len(data))),
-            ):
-                raise NotFixedLayout(f"{self.typename}: bytes at offset {offset} vary")
+        where, want = self._constant_bytes
+        # Every constant byte (header, string lengths and contents) in one gather and compare:
+        # a few times faster than one comparison per span, and decoding runs once per chunk.
+        same = rows[:, where] == want
+        if not same.all():
+            column = int(np.flatnonzero(~same.all(axis=0))[0])
+            raise NotFixedLayout(f"{self.typename}: bytes at offset {int(where[column])} vary")
         return np.ascontiguousarray(rows).view(self.dtype).reshape(rows.shape[0])
 
     def decode(self, payloads: Sequence[bytes | memoryview]) -> npt.NDArray[np.void]:
         """Decode payloads of equal length; NotFixedLayout when lengths or constants differ."""
-        lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=len(payloads))
-        if len(payloads) and not np.all(lengths == self.size):
+        if payloads and set(map(len, payloads)) != {self.size}:
             raise NotFixedLayout(f"{self.typename}: payload lengths differ from {self.size}")
-        rows = np.frombuffer(bytearray(b"".join(payloads)), dtype=np.uint8).reshape(-1, self.size)
+        # bytearray.join: one copy into a writable buffer (callers may edit the records).
+        rows = np.frombuffer(bytearray().join(payloads), dtype=np.uint8).reshape(-1, self.size)
         return self.decode_matrix(rows)
 
     def with_size(self, size: int) -> FixedLayout:

@@ -10,6 +10,7 @@ copies.
 
 from __future__ import annotations
 
+import functools
 import re
 from collections.abc import Mapping
 from typing import Any
@@ -82,7 +83,8 @@ MSG_DEFINITIONS: dict[str, str] = {
     ),
 }
 
-# Table name -> (default topic, message type) of the lab's recorder and the simulator (docs/logs.md#topics).
+# Table name -> (default topic, message type) of the lab's recorder and the simulator
+# (docs/logs.md#topics).
 DEFAULT_TOPICS: dict[str, tuple[str, str]] = {
     "pose": ("/vrpn_mocap/fahex/pose", "geometry_msgs/msg/PoseStamped"),
     "imu": ("/fahex/imu", "sensor_msgs/msg/Imu"),
@@ -161,6 +163,23 @@ def schema_text(typename: str) -> str:
     return "".join(parts)
 
 
+@functools.lru_cache(maxsize=256)
+def _types_of(text: str, typename: str) -> tuple[tuple[str, Any], ...]:
+    return tuple(get_types_from_msg(text, typename).items())
+
+
+def _types_from_msg(text: str, typename: str) -> dict[str, Any]:
+    """``get_types_from_msg``, memoised: the schemas of one log repeat the same dependencies.
+
+    rosbags' parser takes ~3 ms a definition; a log's nine schemas embed ~50 definitions of
+    ~20 distinct types (Header, Time, Vector3, …). Each call gets its own copies of the
+    (constants, fields) lists; their entries are tuples.
+    """
+    return {
+        name: (list(consts), list(fields)) for name, (consts, fields) in _types_of(text, typename)
+    }
+
+
 def parse_schema(typename: str, text: str) -> dict[str, Any]:
     """rosbags field definitions of ``typename`` and its dependencies from a ros2msg schema text.
 
@@ -169,14 +188,14 @@ def parse_schema(typename: str, text: str) -> dict[str, Any]:
     """
     types: dict[str, Any] = {}
     blocks = re.split(r"^={10,}\s*$", text, flags=re.MULTILINE)
-    types.update(get_types_from_msg(blocks[0], typename))
+    types.update(_types_from_msg(blocks[0], typename))
     for block in blocks[1:]:
         body = block.lstrip("\n")
         first, _, rest = body.partition("\n")
         if not first.startswith("MSG:"):
             raise ValueError(f"schema part without a 'MSG: pkg/Name' line: {first[:60]!r}")
         name = first[4:].strip()
-        types.update(get_types_from_msg(rest, long_name(name, name.split("/")[0])))
+        types.update(_types_from_msg(rest, long_name(name, name.split("/")[0])))
     return types
 
 

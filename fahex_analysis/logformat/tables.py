@@ -5,8 +5,8 @@ names of ``cdr.FixedLayout`` dtypes) to an array with one entry per message. The
 yields that directly, and per-message decoders flatten into the same shape, so every reader and
 the writer share these conversions.
 
-Conventions (``docs/platform.md#frames``): quaternions scalar first in tables; Odometry twist is in the
-child (body) frame while the ``state`` table's vx, vy, vz are world frame, so linear velocity is
+Conventions (``docs/platform.md#frames``): quaternions scalar first in tables; Odometry twist is in
+the child (body) frame while the ``state`` table's vx, vy, vz are world frame, so linear velocity is
 rotated with the message's own orientation; angular rates are body rates in both.
 """
 
@@ -17,10 +17,10 @@ from collections.abc import Callable, Mapping
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-from scipy.spatial.transform import Rotation
 
 from fahex_analysis.flightlog import TABLE_COLUMNS
 from fahex_analysis.ingest.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
+from fahex_analysis.quaternion import quat_rotate, quat_rotate_inverse
 from fahex_analysis.units import rad_s_to_rpm, rpm_to_rad_s
 
 FieldColumns = Mapping[str, npt.NDArray[np.generic]]
@@ -107,23 +107,32 @@ def _vec(
     return {n: _f64(fields, f"{prefix}.{a}") for n, a in zip(names, _XYZ, strict=True)}
 
 
-def _rotations(q: Mapping[str, npt.NDArray[np.float64]]) -> tuple[Rotation, npt.NDArray[np.bool_]]:
-    """Rotations from scalar-first columns; a zero/non-finite quaternion becomes identity."""
-    xyzw = np.column_stack([q["qx"], q["qy"], q["qz"], q["qw"]])
-    norm = np.linalg.norm(xyzw, axis=1) if len(xyzw) else np.zeros(0)
+def _unit_quaternions(
+    q: Mapping[str, npt.NDArray[np.float64]],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    """Unit (N, 4) wxyz rows from scalar-first columns; a zero/non-finite row becomes identity."""
+    wxyz = np.column_stack([q["qw"], q["qx"], q["qy"], q["qz"]]).astype(np.float64, copy=False)
+    norm = np.linalg.norm(wxyz, axis=1) if len(wxyz) else np.zeros(0)
     valid = np.isfinite(norm) & (norm > 0)
-    xyzw[~valid] = (0.0, 0.0, 0.0, 1.0)
-    return Rotation.from_quat(xyzw.reshape(-1, 4)), valid
+    wxyz[~valid] = (1.0, 0.0, 0.0, 0.0)
+    norm[~valid] = 1.0
+    # Normalised as scipy's Rotation.from_quat would: the values agree with it to ~1e-16.
+    return wxyz / norm[:, None], valid
 
 
 def _rotate(
     q: Mapping[str, npt.NDArray[np.float64]], v: npt.NDArray[np.float64], inverse: bool
 ) -> npt.NDArray[np.float64]:
-    """Apply R(q) (body -> world) or its inverse to rows of ``v``; NaN where q is invalid."""
+    """Apply R(q) (body -> world) or its inverse to rows of ``v``; NaN where q is invalid.
+
+    The project's quaternion code, not scipy's Rotation: importing scipy.spatial costs ingest
+    ~0.3 s of start-up, and the results agree to round-off (tests/test_ingest_speed.py).
+    """
     if len(v) == 0:
         return v.reshape(0, 3)
-    rot, valid = _rotations(q)
-    out: npt.NDArray[np.float64] = np.asarray(rot.apply(v, inverse=inverse), dtype=np.float64)
+    unit, valid = _unit_quaternions(q)
+    vv = np.asarray(v, dtype=np.float64).reshape(-1, 3)
+    out = quat_rotate_inverse(unit, vv) if inverse else quat_rotate(unit, vv)
     out[~valid] = np.nan
     return out.reshape(-1, 3)
 

@@ -1,0 +1,151 @@
+"""Benchmark the report's six figures: draw and save (PDF + PNG) time, full lines vs decimated.
+
+    python benchmarks/bench_figures.py                      # 40 s runs (exp1's full length)
+    python benchmarks/bench_figures.py --duration-s 120 --repeat 3
+    python benchmarks/bench_figures.py --profile fig1_exp1  # cProfile of one figure's save
+
+Builds the six figures in-process from synthetic series shaped like a campaign's representative
+runs (Vicon 250 Hz, ESC and rotor commands 500 Hz, steps, noise and one-sample spikes), once with
+every sample (``decimate=False``, the figures before decimation) and once decimated (the
+report's default), and prints per figure the draw time (building the Figure) and the save time
+(``save_figure``: PDF + PNG), wall and CPU, best of ``--repeat``, with the full / decimated
+ratio. One process, one core: the numbers are what one report worker spends per figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fahex_analysis.flightlog import RunId
+from fahex_analysis.report import figures as figs
+
+Make = Callable[[bool], figs.Figure]
+
+
+def _series(run: RunId, duration_s: float, seed: int) -> figs.RunSeries:
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration_s, 1.0 / 250.0)  # Vicon
+    ref = np.zeros((t.size, 3))
+    ref[(t >= 4) & (t < 7), 0] = 8.0
+    ref[(t >= 9) & (t < 12), 1] = -8.0
+    ref[(t >= 14) & (t < 17), 2] = 20.0
+    att = ref + rng.normal(0.0, 0.1, ref.shape) + 0.5 * np.sin(t / 2.0)[:, None]
+    spike = np.argmin(np.abs(t - 0.76 * duration_s))
+    att[spike] += (6.0, -6.0, 9.0)
+    pos = rng.normal(0.0, 0.001, (t.size, 3)) + 0.02 * np.sin(t / 3.0)[:, None]
+    t_rotor = np.arange(0.0, duration_s, 1.0 / 500.0)  # ESC
+    speed = 600.0 + 4.0 * rng.normal(size=(t_rotor.size, 6)) + 20 * np.arange(6)
+    return figs.RunSeries(run, t, att, ref, ref - att, pos, t_rotor, speed)
+
+
+def _frames(duration_s: float) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    rng = np.random.default_rng(11)
+    t = np.arange(0.0, duration_s, 1.0 / 500.0)
+    w = 650.0 + 10 * np.sin(t)[:, None] + rng.normal(0.0, 1.0, (t.size, 6))
+    cols = [f"w_cmd_{i}" for i in range(1, 7)]
+    logged = pd.DataFrame(w, columns=cols).assign(t=t)
+    recomputed = pd.DataFrame(w + rng.normal(0.0, 1.0, w.shape), columns=cols).assign(t=t)
+    wrench = rng.normal(0.0, 0.1, (t.size, 6))
+    wrench[(t >= 8) & (t < 18), 2] -= 4.9
+    dist = pd.DataFrame(wrench, columns=["fx", "fy", "fz", "mx", "my", "mz"]).assign(t=t)
+    return logged, recomputed, dist
+
+
+def figure_makers(duration_s: float) -> dict[str, Make]:
+    """The six report figures by stem, each a function of ``decimate``."""
+    series: dict[figs.Case, figs.RunSeries] = {}
+    windows: dict[figs.Case, list[figs.Window]] = {}
+    cases = {
+        "exp1": ("nominal", "cf0.5"),
+        "exp2": ("nominal",),
+        "exp3": ("nominal", "gust"),
+        "exp4": ("50hz",),
+    }
+    seed = 0
+    for exp, conds in cases.items():
+        for ctrl in ("geo", "indi"):
+            for cond in conds:
+                seed += 1
+                series[(exp, ctrl, cond)] = _series(RunId(exp, ctrl, cond, 1), duration_s, seed)
+                windows[(exp, ctrl, cond)] = [("roll", 3.5, 7.5), ("load", 8.0, 18.0)]
+    logged, recomputed, dist = _frames(duration_s)
+    return {
+        "fig1_exp1": lambda d: figs.figure_exp1(series, windows, decimate=d),
+        "fig2_exp2": lambda d: figs.figure_exp2(series, windows, decimate=d),
+        "fig3_exp3": lambda d: figs.figure_exp3(series, windows, decimate=d),
+        "fig4_exp4_50hz": lambda d: figs.figure_exp4(series, decimate=d),
+        "replay_residual": lambda d: figs.figure_replay_residual(
+            logged, recomputed, title="exp1_geo_nominal_01", decimate=d
+        ),
+        "disturbance_exp2": lambda d: figs.figure_disturbance(
+            dist, [("load", 8.0, 18.0)], title="exp2_indi_nominal_01", decimate=d
+        ),
+    }
+
+
+def _timed(fn: Callable[[], object]) -> tuple[object, float, float]:
+    wall, cpu = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - wall, time.process_time() - cpu
+
+
+def measure(make: Make, decimate: bool, folder: Path, repeat: int) -> tuple[float, ...]:
+    """Best-of-``repeat`` (draw wall, draw CPU, save wall, save CPU) [s] of one figure."""
+    best = [float("inf")] * 4
+    for _ in range(repeat):
+        fig, dw, dc = _timed(lambda: make(decimate))
+        assert isinstance(fig, figs.Figure)
+        _, sw, sc = _timed(lambda: figs.save_figure(fig, folder, "fig"))
+        best = [min(a, b) for a, b in zip(best, (dw, dc, sw, sc), strict=True)]
+    return tuple(best)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: time (or profile) each figure's draw and save, full vs decimated."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--duration-s", type=float, default=40.0, help="run length [s] (40)")
+    p.add_argument("--repeat", type=int, default=2, help="best of this many (2)")
+    p.add_argument("--only", default="", help="comma list of figure stems (default all)")
+    p.add_argument("--profile", default="", help="a figure stem: cProfile its decimated save")
+    p.add_argument("--no-full", action="store_true", help="skip the decimate=False figures")
+    args = p.parse_args(argv)
+    makers = figure_makers(args.duration_s)
+    with tempfile.TemporaryDirectory(prefix="bench-figures-") as tmp:
+        folder = Path(tmp)
+        if args.profile:
+            fig = makers[args.profile](True)
+            figs.save_figure(fig, folder, "warm")
+            prof = cProfile.Profile()
+            prof.runcall(figs.save_figure, fig, folder, "fig")
+            pstats.Stats(prof).sort_stats("cumulative").print_stats(40)
+            return 0
+        stems = [s for s in args.only.split(",") if s] or list(makers)
+        figs.save_figure(makers["fig4_exp4_50hz"](True), folder, "warm")  # fonts, imports
+        print(f"{args.duration_s:g} s runs; best of {args.repeat}; seconds, wall / CPU")
+        head = "draw full   draw thin   save full   save thin   total full  total thin"
+        print(f"{'figure':<17} {head}  ratio")
+        for stem in stems:
+            thin = measure(makers[stem], True, folder, args.repeat)
+            full = thin if args.no_full else measure(makers[stem], False, folder, args.repeat)
+            cells = []
+            for f, t in ((full[:2], thin[:2]), (full[2:], thin[2:])):
+                cells += [f"{f[0]:5.2f}/{f[1]:4.2f}", f"{t[0]:5.2f}/{t[1]:4.2f}"]
+            tot_f, tot_t = full[0] + full[2], thin[0] + thin[2]
+            cpu_f, cpu_t = full[1] + full[3], thin[1] + thin[3]
+            cells += [f"{tot_f:5.2f}/{cpu_f:4.2f}", f"{tot_t:5.2f}/{cpu_t:4.2f}"]
+            print(f"{stem:<17} " + "  ".join(cells) + f"  {tot_f / tot_t:5.1f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
