@@ -5,17 +5,20 @@
     python benchmarks/bench_figures.py --profile fig1_exp1  # cProfile of one figure's save
 
 Builds the six figures in-process from synthetic series shaped like a campaign's representative
-runs (Vicon 250 Hz, ESC and rotor commands 500 Hz, steps, noise and one-sample spikes), once with
-every sample (``decimate=False``, the figures before decimation) and once decimated (the
-report's default), and prints per figure the draw time (building the Figure) and the save time
-(``save_figure``: PDF + PNG), wall and CPU, best of ``--repeat``, with the full / decimated
-ratio. One process, one core: the numbers are what one report worker spends per figure.
+runs (Vicon 250 Hz, ESC and rotor commands 500 Hz, steps, noise and one-sample spikes). "full" is
+the report before issue 14: every sample (``decimate=False``) and matplotlib's plain ``savefig``
+of the PDF and the PNG (each laying the figure out again); "thin" is the report now: decimated
+lines and ``save_figure`` (one layout, one draw per file). Per figure it prints the draw time
+(building the Figure) and the save time (PDF + PNG), wall / CPU, best of ``--repeat``, and the
+full / thin ratio of the total. One process, one core: what one report worker spends per figure.
+The machine's load moves these numbers by tens of percent; compare columns of one run.
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import functools
 import pstats
 import sys
 import tempfile
@@ -99,13 +102,24 @@ def _timed(fn: Callable[[], object]) -> tuple[object, float, float]:
     return out, time.perf_counter() - wall, time.process_time() - cpu
 
 
+def plain_save(fig: figs.Figure, folder: Path, stem: str) -> None:
+    """PDF + PNG the way ``savefig`` does it on its own: each file lays the figure out again."""
+    with figs._style():
+        fig.savefig(folder / f"{stem}.pdf", metadata={"CreationDate": None, "ModDate": None})
+        fig.savefig(folder / f"{stem}.png", dpi=figs.PNG_DPI, metadata={"Software": None})
+
+
 def measure(make: Make, decimate: bool, folder: Path, repeat: int) -> tuple[float, ...]:
-    """Best-of-``repeat`` (draw wall, draw CPU, save wall, save CPU) [s] of one figure."""
+    """Best-of-``repeat`` (draw wall, draw CPU, save wall, save CPU) [s] of one figure.
+
+    ``decimate`` True: the report now (``save_figure``); False: before (``plain_save``).
+    """
+    save = figs.save_figure if decimate else plain_save
     best = [float("inf")] * 4
     for _ in range(repeat):
         fig, dw, dc = _timed(lambda: make(decimate))
         assert isinstance(fig, figs.Figure)
-        _, sw, sc = _timed(lambda: figs.save_figure(fig, folder, "fig"))
+        _, sw, sc = _timed(functools.partial(save, fig, folder, "fig"))
         best = [min(a, b) for a, b in zip(best, (dw, dc, sw, sc), strict=True)]
     return tuple(best)
 
@@ -117,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=2, help="best of this many (2)")
     p.add_argument("--only", default="", help="comma list of figure stems (default all)")
     p.add_argument("--profile", default="", help="a figure stem: cProfile its decimated save")
-    p.add_argument("--no-full", action="store_true", help="skip the decimate=False figures")
+    p.add_argument("--no-full", action="store_true", help="skip the 'full' (before) figures")
     args = p.parse_args(argv)
     makers = figure_makers(args.duration_s)
     with tempfile.TemporaryDirectory(prefix="bench-figures-") as tmp:

@@ -20,6 +20,7 @@ where the offset is best determined. Two estimators:
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -202,10 +203,43 @@ def _correlate_full(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.asarray(fft.irfft(spectrum, size)[:n], dtype=np.float64)
 
 
-def _lag_samples(a: FloatArray, b: FloatArray, max_lag: int | None) -> tuple[float, float]:
+def _fast_len(n: int) -> int:
+    """The smallest 2^i·3^j·5^k ≥ n: an FFT size pocketfft transforms fast."""
+    best = 1 << max(n - 1, 0).bit_length()
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            p = p35
+            while p < n:
+                p *= 2
+            best = min(best, p)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
+def _correlate_numpy(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``_correlate_full`` by numpy's FFT: equal to round-off, without importing scipy.fft.
+
+    scipy.fft costs ~0.3 s to import (it loads scipy's array-API layer); the Vicon latency,
+    estimated on every ROS log, needs only a correlation peak, not scipy.signal's exact bits.
+    """
+    n = len(a) + len(b) - 1
+    size = _fast_len(n)
+    spectrum = np.fft.rfft(a, size) * np.fft.rfft(b[::-1], size)
+    return np.asarray(np.fft.irfft(spectrum, size)[:n], dtype=np.float64)
+
+
+def _lag_samples(
+    a: FloatArray,
+    b: FloatArray,
+    max_lag: int | None,
+    correlate: Callable[[FloatArray, FloatArray], FloatArray] = _correlate_full,
+) -> tuple[float, float]:
     """Lag L (samples, sub-sample) with a[k] ≈ b[k − L], and the normalised correlation there."""
     an, bn = _normalised(a), _normalised(b)
-    corr = _correlate_full(an, bn)
+    corr = correlate(an, bn)
     zero = len(bn) - 1
     if max_lag is None:
         lo, hi = 0, len(corr)
@@ -214,26 +248,6 @@ def _lag_samples(a: FloatArray, b: FloatArray, max_lag: int | None) -> tuple[flo
     overlap = float(min(np.count_nonzero(an), np.count_nonzero(bn))) or 1.0
     k, height = _peak(corr, lo, hi)
     return k - zero, height / overlap
-
-
-def _lag_samples_near(a: FloatArray, b: FloatArray, max_lag: int) -> tuple[float, float]:
-    """``_lag_samples(a, b, max_lag)`` of equal-length series, correlating only near lag 0.
-
-    The correlation at the 2·max_lag + 3 lags the peak search reads is summed directly
-    (``np.correlate``, O(n·max_lag)) instead of over every lag by FFT: the Vicon latency is
-    searched within ±100 ms, and scipy.fft costs ingest ~0.3 s to import. Equal to the FFT
-    result to round-off; falls back to it when the series are shorter than the lags.
-    """
-    n = len(a)
-    if len(b) != n or n < max_lag + 2:
-        return _lag_samples(a, b, max_lag)
-    an, bn = _normalised(a), _normalised(b)
-    pad = np.zeros(max_lag + 1)
-    # local[j] is the full correlation at lag j − (max_lag + 1), i.e. at index zero + lag.
-    local = np.correlate(np.concatenate((pad, an, pad)), bn, mode="valid")
-    overlap = float(min(np.count_nonzero(an), np.count_nonzero(bn))) or 1.0
-    k, height = _peak(np.asarray(local, dtype=np.float64), 1, len(local) - 1)
-    return k - (max_lag + 1), height / overlap
 
 
 def fit_xcorr(
@@ -351,13 +365,13 @@ def estimate_latency(
         raise ClockSyncError("pose and IMU overlap by less than 0.2 s; no latency estimate")
     a = _uniform(mid, rate_pose, t0, dt_ns, n)
     b = _uniform(t_imu, rate_imu, t0, dt_ns, n)
-    lag, quality = _lag_samples_near(a, b, int(max_lag_s * 1e9 / dt_ns))
+    lag, quality = _lag_samples(a, b, int(max_lag_s * 1e9 / dt_ns), _correlate_numpy)
     if quality < MIN_CORRELATION:
         raise ClockSyncError(
             f"pose-derived and gyro angular rates do not correlate (peak {quality:.2f})"
         )
     halves = [
-        _lag_samples_near(a[sl], b[sl], int(max_lag_s * 1e9 / dt_ns))[0]
+        _lag_samples(a[sl], b[sl], int(max_lag_s * 1e9 / dt_ns), _correlate_numpy)[0]
         for sl in (slice(0, n // 2), slice(n // 2, n))
     ]
     spread = float(np.std(halves)) / np.sqrt(2.0) * dt_ns / 1e9

@@ -99,6 +99,17 @@ _MOCAP_HINTS = ("vrpn", "mocap", "vicon", "optitrack", "vision", "qualisys")
 _RAW, _BULK, _COUNT, _SKIP, _FAILED = "raw", "bulk", "count", "skip", "failed"
 
 
+def _byte_runs(spans: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
+    """(payload offset, record offset, length) spans of fields merged where both are contiguous."""
+    runs: list[tuple[int, int, int]] = []
+    for src, dst, length in spans:
+        if runs and runs[-1][0] + runs[-1][2] == src and runs[-1][1] + runs[-1][2] == dst:
+            runs[-1] = (runs[-1][0], runs[-1][1], runs[-1][2] + length)
+        else:
+            runs.append((src, dst, length))
+    return runs
+
+
 @dataclass
 class _Bulk:
     """One fixed-layout channel's decoded records, preallocated and filled chunk by chunk.
@@ -113,6 +124,7 @@ class _Bulk:
     records: npt.NDArray[np.void] = field(default_factory=lambda: np.zeros(0, np.void))
     log_ns: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     n: int = 0
+    _runs: list[tuple[int, int, int]] = field(default_factory=list)  # (payload, record, bytes)
 
     def add(self, ch: _Channel, rows: npt.NDArray[np.uint8], log_ns: npt.NDArray[np.int64]) -> None:
         """Decode a (k, size) payload matrix into the next k records; NotFixedLayout: differs."""
@@ -121,25 +133,33 @@ class _Bulk:
             self.layout = layout_from_payload(ch.fielddefs, ch.typename, rows[0].tobytes())
             fields: dict[str, Any] = dict(self.layout.dtype.fields or {})
             keep = [
-                (name, fields[name][0])
+                name
                 for name in fields
                 if self.prefixes is None or uses_field((*self.prefixes, *TIME_FIELDS), name)
             ]
             if not keep:
-                keep = [(name, fields[name][0]) for name in fields]
+                keep = list(fields)
+            dtype = np.dtype([(name, fields[name][0]) for name in keep])  # packed, in order
+            packed: dict[str, Any] = dict(dtype.fields or {})
+            self._runs = _byte_runs(
+                [(fields[name][1], packed[name][1], fields[name][0].itemsize) for name in keep]
+            )
             capacity = max(self.capacity, len(rows))
-            self.records = np.empty(capacity, dtype=np.dtype(keep))
+            self.records = np.empty(capacity, dtype=dtype)
             self.log_ns = np.empty(capacity, dtype=np.int64)
-        decoded = self.layout.decode_matrix(rows)
-        k, n = len(decoded), self.n
+        self.layout.decode_matrix(rows)  # the constant bytes checked: NotFixedLayout
+        k, n = len(rows), self.n
         if n + k > len(self.records):
             size = max(n + k, 2 * len(self.records))
             grown = np.empty(size, dtype=self.records.dtype)
             grown[:n] = self.records[:n]
             self.records = grown
             self.log_ns = np.concatenate([self.log_ns[:n], np.empty(size - n, np.int64)])
-        for name in self.records.dtype.names or ():
-            self.records[name][n : n + k] = decoded[name]
+        # The kept fields copied as the few contiguous byte runs they form in the payload (an
+        # Odometry's 15 fields are 3 runs): the copies are per chunk, their count is the cost.
+        out = self.records.view(np.uint8).reshape(len(self.records), self.records.itemsize)
+        for src, dst, length in self._runs:
+            out[n : n + k, dst : dst + length] = rows[:, src : src + length]
         self.log_ns[n : n + k] = log_ns
         self.n = n + k
 

@@ -43,11 +43,17 @@ def minmax_decimate(
     starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
     ends = np.r_[starts[1:] - 1, n - 1]
     nan = np.isnan(ya)
-    # Within each column, sorted by value: the first is the minimum, the last the maximum.
-    # NaNs go last for the minimum and first for the maximum, so they are neither.
-    by_min = np.lexsort((np.where(nan, np.inf, ya), col))
-    by_max = np.lexsort((np.where(nan, -np.inf, ya), col))
-    keep = [starts, ends, by_min[starts], by_max[ends]]
+    # Per column, the first sample holding its minimum and the last holding its maximum (NaN
+    # counts as neither): a reduction per contiguous slice, O(N) where a sort by value was
+    # most of the cost of drawing a figure.
+    lengths = np.diff(np.r_[starts, n])
+    low = np.where(nan, np.inf, ya)
+    high = np.where(nan, -np.inf, ya)
+    keep = [starts, ends]
+    for values, reduce, first in ((low, np.minimum, True), (high, np.maximum, False)):
+        hits = np.flatnonzero(values == np.repeat(reduce.reduceat(values, starts), lengths))
+        change = col[hits][1:] != col[hits][:-1]
+        keep.append(hits[np.r_[True, change]] if first else hits[np.r_[change, True]])
     if nan.any():
         nan_idx = np.flatnonzero(nan)
         first_in_col = np.r_[True, col[nan_idx][1:] != col[nan_idx][:-1]]

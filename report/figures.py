@@ -8,8 +8,10 @@ dpi, fixed hash salt), so two runs give byte-identical files.
 
 Lines are thinned to what the figure can show before they are drawn (``decimate.minmax_decimate``,
 min/max per column at twice the PNG resolution, so peaks survive): a run's 10⁴–10⁵ samples per
-line become a few thousand vertices and each figure draws and saves in a fraction of a second.
-``decimate=False`` draws every sample (the reference the regression test compares against).
+line become a few thousand vertices. ``decimate=False`` draws every sample (the reference the
+regression test compares against). Once thinned, a save's cost is matplotlib's per-axes work
+(ticks, text, layout) and the PDF's font subsets, not the lines: ``save_figure`` lays a figure
+out once and draws each file once (``benchmarks/bench_figures.py`` times each figure).
 """
 
 from __future__ import annotations
@@ -64,6 +66,9 @@ _STYLE: Mapping[RcKeyType, Any] = MappingProxyType(
         "grid.linewidth": 0.3,
         "legend.frameon": False,
         "pdf.fonttype": 42,  # embed TrueType so text stays text in the paper
+        # zlib level 1: a PDF's streams (the lines' vertices, the font subsets) compress 3x
+        # faster than at the default 6 for a file ~12 % larger; the content is the same.
+        "pdf.compression": 1,
         "svg.hashsalt": "fahex-analysis",
         "savefig.dpi": PNG_DPI,
         "path.simplify": False,
@@ -636,7 +641,7 @@ def figure_disturbance(
 
 
 def _lay_out_for_pdf(fig: Figure) -> None:
-    """Run ``fig``'s layout engine once, measuring text as the PDF backend does (72 dpi, unhinted)."""
+    """Run ``fig``'s layout engine once, measuring text as the PDF backend does (72 dpi)."""
     from matplotlib.backends.backend_pdf import FigureCanvasPdf
 
     engine = fig.get_layout_engine()
@@ -668,9 +673,7 @@ def save_figure(
         _lay_out_for_pdf(fig)
         fig.set_layout_engine(None)
         try:
-            fig.savefig(
-                pdf, format="pdf", dpi=dpi, metadata={"CreationDate": None, "ModDate": None}
-            )
+            fig.savefig(pdf, format="pdf", metadata={"CreationDate": None, "ModDate": None})
             fig.savefig(png, format="png", dpi=dpi, metadata={"Software": None})
         finally:
             fig.set_layout_engine(engine)

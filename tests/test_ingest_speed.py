@@ -1,9 +1,10 @@
 """The fast MCAP ingest path gives what the general one gives, without scipy (issue 9, 14).
 
-Pins the replacements made for speed: the project's quaternion code for scipy's Rotation in the
-converters and the Vicon latency, the near-lag correlation for the FFT one, the per-channel
-gather through the message indexes for the walk by record headers, the one-gather constant check
-of the bulk decoder, the memoised schema parser and the hash computed beside a no-cache ingest.
+Pins the replacements made for speed: the project's quaternion code for scipy's Rotation in
+the converters and the Vicon latency, numpy's FFT for scipy's in the latency's correlation, the
+per-channel gather through the message indexes for the walk by record headers, the one-gather
+constant check of the bulk decoder, the memoised schema parser and the hash computed beside a
+no-cache ingest.
 """
 
 from __future__ import annotations
@@ -75,16 +76,22 @@ def test_angular_rate_from_pose_matches_scipy() -> None:
     assert np.array_equal(mid, t[:-1] + 2_000_000)
 
 
-@pytest.mark.parametrize(("n", "max_lag"), [(102, 100), (500, 100), (5000, 100), (5000, 3)])
-def test_near_lag_correlation_equals_fft(n: int, max_lag: int) -> None:
+@pytest.mark.parametrize("n", [2, 3, 102, 1000, 4097])
+def test_latency_correlation_by_numpy_fft_equals_scipy(n: int) -> None:
+    from scipy import fft
+
     rng = np.random.default_rng(n)
     base = np.cumsum(rng.standard_normal(n + 40))
     a = base[10 : 10 + n] + 0.05 * rng.standard_normal(n)
     b = base[17 : 17 + n]
-    lag, quality = clock._lag_samples(a, b, max_lag)
-    near_lag, near_quality = clock._lag_samples_near(a, b, max_lag)
-    assert near_lag == pytest.approx(lag, abs=1e-9)
-    assert near_quality == pytest.approx(quality, abs=1e-12)
+    np.testing.assert_allclose(
+        clock._correlate_numpy(a, b), clock._correlate_full(a, b), rtol=0, atol=1e-9 * n
+    )
+    assert clock._fast_len(2 * n - 1) == fft.next_fast_len(2 * n - 1, True)
+    lag, quality = clock._lag_samples(a, b, 100)
+    np_lag, np_quality = clock._lag_samples(a, b, 100, clock._correlate_numpy)
+    assert np_lag == pytest.approx(lag, abs=1e-9)
+    assert np_quality == pytest.approx(quality, abs=1e-12)
 
 
 def test_decode_matrix_refuses_any_changed_constant_byte() -> None:
