@@ -10,9 +10,6 @@ no-cache ingest.
 from __future__ import annotations
 
 import hashlib
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -185,21 +182,3 @@ def test_no_cache_ingest_records_the_file_hash(log: Path, tmp_path: Path) -> Non
     empty.write_bytes(b"")
     with pytest.raises(Exception, match="empty"):
         load_flightlog(empty, use_cache=False)
-
-
-def test_mcap_ingest_imports_no_scipy(log: Path, tmp_path: Path) -> None:
-    out = tmp_path / "out"
-    code = (
-        "import contextlib, io, json, sys\n"
-        "from fahex_analysis.cli.ingest import main\n"
-        "with contextlib.redirect_stdout(io.StringIO()):\n"
-        f"    rc = main([{str(log)!r}, '--no-cache', '--out', {str(out)!r}])\n"
-        "assert rc == 0, rc\n"
-        "print(json.dumps(sorted(m for m in sys.modules if m.startswith('scipy'))))"
-    )
-    done = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
-    )
-    assert done.returncode == 0, done.stderr
-    assert json.loads(done.stdout.strip().splitlines()[-1]) == []
-    assert (out / log.stem / "state.parquet").is_file()

@@ -72,8 +72,8 @@ def test_probe_sees_a_heavy_import() -> None:
 
 
 def test_mcap_ingest_imports_no_signal_processing_plotting_or_bag_readers(tmp_path: Path) -> None:
-    """The MCAP → Parquet path of fahex-ingest leaves scipy.signal/stats, numba, matplotlib,
-    jinja2, the MAVLink/ULog readers and rosbags' bag reader stack unimported."""
+    """The MCAP → Parquet path of fahex-ingest leaves scipy, numba, matplotlib, jinja2, the
+    MAVLink/ULog readers and rosbags' bag reader stack unimported."""
     from fahex_analysis.flightlog import RunId
     from fahex_analysis.logformat.mcap_writer import write_run_mcap
     from fahex_analysis.logformat.samples import random_run_tables
@@ -95,9 +95,7 @@ def test_mcap_ingest_imports_no_signal_processing_plotting_or_bag_readers(tmp_pa
     modules = _imported_by(code)
     assert (out / log.stem / "pose.parquet").is_file()
     not_needed = (
-        "scipy.signal",
-        "scipy.stats",
-        "scipy.optimize",
+        "scipy",  # the MCAP path rotates with fahex_analysis.quaternion (test_ingest_speed.py)
         "numba",
         "matplotlib",
         "jinja2",
