@@ -31,7 +31,7 @@ import contextlib
 import functools
 import struct
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -450,8 +450,8 @@ class _McapWalker:
                 ch.count = counts.get(cid, 0)
         return True
 
-    def _scan_top_level(self) -> None:
-        """Schema, channel and metadata records outside chunks, skipping over everything else."""
+    def top_level_records(self) -> Iterator[tuple[int, int, int]]:
+        """(opcode, offset, body length) of each record outside chunks, up to the data end."""
         pos = len(MAGIC)
         while pos + 9 <= self.size:
             head = self.read_at(pos, 9)
@@ -459,11 +459,16 @@ class _McapWalker:
             (length,) = struct.unpack_from("<Q", head, 1)
             if op == 0 or op > _OP_MAX or op in (_OP_FOOTER, _OP_DATA_END):
                 return
+            yield op, pos, length
+            pos += 9 + length
+
+    def _scan_top_level(self) -> None:
+        """Schema, channel and metadata records outside chunks, skipping over everything else."""
+        for op, pos, length in self.top_level_records():
             if op in (_OP_SCHEMA, _OP_CHANNEL, _OP_METADATA):
                 body = self.read_at(pos + 9, length)
                 with contextlib.suppress(*_DATA_ERRORS):
                     self._take(op, body, 0, len(body))
-            pos += 9 + length
 
     def _message_offsets(self, index: ChunkIndex) -> dict[int, npt.NDArray[np.int64]] | None:
         """Message record offsets inside the chunk by channel, from its message indexes."""
@@ -892,27 +897,21 @@ def _check_mcap_chunks(path: Path) -> None:
     """
     with open(path, "rb") as fh:
         walker = _McapWalker(path, fh, Provenance())
-        pos = len(MAGIC)
-        while pos + 9 <= walker.size:
-            head = walker.read_at(pos, 9)
-            op = head[0]
-            (length,) = struct.unpack_from("<Q", head, 1)
-            if op == 0 or op > _OP_MAX or op in (_OP_FOOTER, _OP_DATA_END):
-                return
-            if op == _OP_CHUNK:
-                data = walker.read_at(pos, 9 + length)
-                if len(data) < 9 + length:
-                    return  # cut inside the chunk: rosbags refuses the file itself
-                try:
-                    walker._inflate(data, 9, len(data), pos)
-                except FahexError:
-                    raise
-                except _DATA_ERRORS as exc:
-                    raise LogFormatError(
-                        path, f"MCAP chunk at byte {pos} unreadable ({one_line(exc)})"
-                    ) from exc
-                del data
-            pos += 9 + length
+        for op, pos, length in walker.top_level_records():
+            if op != _OP_CHUNK:
+                continue
+            data = walker.read_at(pos, 9 + length)
+            if len(data) < 9 + length:
+                return  # cut inside the chunk: rosbags refuses the file itself
+            try:
+                walker._inflate(data, 9, len(data), pos)
+            except FahexError:
+                raise
+            except _DATA_ERRORS as exc:
+                raise LogFormatError(
+                    path, f"MCAP chunk at byte {pos} unreadable ({one_line(exc)})"
+                ) from exc
+            del data
 
 
 def _bound_chunks(reader: AnyReader, layout: bag1_scan.BagLayout) -> bool:
