@@ -2,7 +2,7 @@
 
 Writes a 60 s log at the spec rates (250 Hz pose, 500 Hz imu/esc/odometry/controller, plus
 simulator ground truth) with ``write_run_mcap``, then measures messages per second of each way
-of reading it, in one process, and peak memory (tracemalloc) of ``read_ros_log``. Rows compare
+of reading it, in one process, and peak memory (tracemalloc) of ``read_ros_columns``. Rows compare
 like with like: "file -> arrays" starts from the file (ours reads every topic into tables, the
 rosbags row only the fixed-layout topics), "decode only" starts from the fixed-layout topics'
 payloads already in memory as bytes.
@@ -23,7 +23,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from fahex_analysis.flightlog import Provenance, RunId
-from fahex_analysis.ingest.ros_reader import read_ros_log
+from fahex_analysis.ingest.ros_reader import read_ros_columns
 from fahex_analysis.ingest.topics import TopicMap
 from fahex_analysis.logformat.cdr import FixedLayout, layout_from_payload
 from fahex_analysis.logformat.mcap_writer import write_run_mcap
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def ours(fixed_only: bool = False) -> int:
             prov = Provenance()
-            read_ros_log(path, TopicMap(), prov)
+            read_ros_columns(path, TopicMap(), prov)
             return sum(n for t, n in prov.message_counts.items() if t in FIXED or not fixed_only)
 
         def raw() -> int:
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
             return n
 
         rows = [
-            ("file -> arrays", "read_ros_log (all topics -> tables)", *_best(ours, args.repeat)),
+            ("file -> arrays", "read_ros_columns (all topics -> tables)", *_best(ours, args.repeat)),
             (
                 "file -> arrays",
                 "mcap reader + rosbags (fixed topics)",
@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{label:<54} {n:>9} {seconds:>8.3f} {rate / 1e3:>9.0f} "
             f"{rate / rosbags_rate[kind]:>10.1f}"
         )
-    print(f"read_ros_log peak traced memory: {peak / 1e6:.1f} MB ({peak / size:.1f} x file size)")
+    print(f"read_ros_columns peak traced memory: {peak / 1e6:.1f} MB ({peak / size:.1f} x file size)")
     return 0
 
 

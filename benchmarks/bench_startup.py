@@ -154,9 +154,28 @@ def _print_ingest(label: str, log: Path, repeat: int, target: float | None, scra
     ):
         failed = f"  (exit {s.returncode})" if s.returncode else ""
         print(f"  {name:<38} {s.wall_s:>8.2f} {s.cpu_s:>8.2f} {s.rss_mb:>12.0f}{failed}")
+    if ours.returncode or theirs.returncode:
+        print("  no ratio: a run failed (run the command by hand to see why)")
+        return
     wall, cpu = theirs.wall_s / ours.wall_s, theirs.cpu_s / ours.cpu_s
     goal = f"  (target ≥ {target:.0f}×: {'met' if wall >= target else 'NOT met'})" if target else ""
     print(f"  ratio AnyReader / fahex-ingest: {wall:.2f}× wall, {cpu:.2f}× cpu{goal}")
+
+
+def compile_bytecode() -> None:
+    """Write the project's .pyc files, as installing a package does.
+
+    An editable install (and ``PYTHONDONTWRITEBYTECODE=1``) leaves modules to be compiled from
+    source at every start; that is not what a user's installed command pays.
+    """
+    import compileall
+
+    import fahex_analysis
+
+    root = Path(fahex_analysis.__file__).resolve().parent.parent
+    for folder in ("fahex_analysis", "ingest", "replay", "metrics", "report"):
+        if (root / folder).is_dir():
+            compileall.compile_dir(root / folder, quiet=1)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -173,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
 
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, load average {load}")
+    compile_bytecode()
     with tempfile.TemporaryDirectory(prefix="bench_startup-") as tmp:
         scratch = Path(tmp)
         if not args.no_help:

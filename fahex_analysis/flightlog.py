@@ -23,6 +23,8 @@ from fahex_analysis.lazytables import LazyTables
 if TYPE_CHECKING:  # pandas costs ~0.5 s to import; the commands' --help must not pay it
     import pandas as pd
 
+    from fahex_analysis.columns import Columns
+
 _VEC3 = ("x", "y", "z")
 
 
@@ -66,6 +68,11 @@ TABLE_COLUMNS: dict[str, list[str]] = {
     "sim_wrench": ["t", "fx", "fy", "fz", "mx", "my", "mz"],
 }
 
+# Tables only flight-controller logs give (no ROS topic, used by no stage): kept by ingest,
+# saved and read back like the others. ``rc_out``: servo/motor outputs (MAVLink
+# SERVO_OUTPUT_RAW, DataFlash RCOU), PWM µs per channel; only the channels a log uses are present.
+AUX_TABLE_COLUMNS: dict[str, list[str]] = {"rc_out": ["t", *_cols("ch", 16)]}
+
 # Tables a FlightLog must have for replay; the others may be empty.
 REQUIRED_TABLES = ("pose", "imu", "esc", "state", "setpoint")
 
@@ -96,7 +103,8 @@ def empty_table(name: str) -> pd.DataFrame:
     """An empty table with the canonical columns of ``name``."""
     import pandas as pd
 
-    return pd.DataFrame({c: pd.Series(dtype="float64") for c in TABLE_COLUMNS[name]})
+    columns = TABLE_COLUMNS.get(name) or AUX_TABLE_COLUMNS[name]
+    return pd.DataFrame({c: pd.Series(dtype="float64") for c in columns})
 
 
 @dataclass
@@ -120,9 +128,20 @@ class FlightLog:
             if columns is not None and isinstance(self.tables, LazyTables):
                 return self.tables.columns(name, columns)
             return self.tables[name]
-        if name in TABLE_COLUMNS:
+        if name in TABLE_COLUMNS or name in AUX_TABLE_COLUMNS:
             return empty_table(name)
-        raise KeyError(f"unknown table '{name}'; known: {', '.join(TABLE_COLUMNS)}")
+        known = ", ".join([*TABLE_COLUMNS, *AUX_TABLE_COLUMNS])
+        raise KeyError(f"unknown table '{name}'; known: {known}")
+
+    def columns(self, name: str) -> Columns:
+        """Table ``name`` as numpy ``Columns`` (a freshly ingested log builds no DataFrame)."""
+        from fahex_analysis.columns import Columns
+
+        if isinstance(self.tables, LazyTables):
+            columnar = self.tables.columnar(name)
+            if columnar is not None:
+                return columnar
+        return Columns.from_pandas(self.table(name))
 
     @property
     def pose(self) -> pd.DataFrame:

@@ -10,11 +10,13 @@ asked for. The reader is a callable, so this layer knows nothing about the file 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator, MutableMapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, MutableMapping, Sequence
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # pandas is imported when a table is combined, not with the FlightLog type
     import pandas as pd
+
+    from fahex_analysis.columns import Columns
 
 TableReader = Callable[[str, Sequence[str] | None], "pd.DataFrame"]
 """``read(name, columns)``: table ``name``, all columns when ``columns`` is None, else those
@@ -25,11 +27,20 @@ class LazyTables(MutableMapping[str, "pd.DataFrame"]):
     """Tables ``names`` read by ``read`` when first looked up; assignments and deletions as a dict.
 
     ``read_count`` counts the reads done so far (full or partial), for tests and benchmarks.
+    ``columnar``: the tables as ``Columns`` when they are in memory already (a fresh ingest),
+    returned by ``columnar(name)`` until a table is replaced.
     """
 
-    def __init__(self, names: Iterable[str], read: TableReader) -> None:
+    def __init__(
+        self,
+        names: Iterable[str],
+        read: TableReader,
+        *,
+        columnar: Mapping[str, Columns] | None = None,
+    ) -> None:
         self._names: dict[str, None] = dict.fromkeys(names)  # ordered set
         self._read = read
+        self._columnar: dict[str, Columns] = dict(columnar or {})
         self._full: dict[str, pd.DataFrame] = {}
         self._partial: dict[str, pd.DataFrame] = {}
         self._absent: dict[str, set[str]] = {}  # columns asked for that a table lacks
@@ -48,12 +59,14 @@ class LazyTables(MutableMapping[str, "pd.DataFrame"]):
 
     def __setitem__(self, name: str, frame: pd.DataFrame) -> None:
         self._names[name] = None
+        self._columnar.pop(name, None)
         self._full[name] = frame
         self._partial.pop(name, None)
         self._absent.pop(name, None)
 
     def __delitem__(self, name: str) -> None:
         del self._names[name]
+        self._columnar.pop(name, None)
         self._full.pop(name, None)
         self._partial.pop(name, None)
         self._absent.pop(name, None)
@@ -70,6 +83,10 @@ class LazyTables(MutableMapping[str, "pd.DataFrame"]):
     def __repr__(self) -> str:
         loaded = sorted(self._full)
         return f"LazyTables({list(self._names)}, loaded={loaded})"
+
+    def columnar(self, name: str) -> Columns | None:
+        """Table ``name`` as the ``Columns`` it was built from, if it is one (None otherwise)."""
+        return self._columnar.get(name)
 
     def loaded(self) -> tuple[str, ...]:
         """Names of the tables read in full so far."""

@@ -21,15 +21,19 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, Union
 
 import numpy as np
 import numpy.typing as npt
 
+from fahex_analysis.columns import Columns
 from fahex_analysis.errors import FahexError
 
 if TYPE_CHECKING:
     import pandas as pd
+
+# Tables with a ``t_ns`` column: ingest's Columns, or DataFrames (tests, other callers).
+Table = Union["pd.DataFrame", Columns]
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -99,15 +103,21 @@ def _line_fit(x: FloatArray, y: FloatArray) -> tuple[float, float, float, float,
     return a, b, sa, sb, float(np.sqrt(np.mean(resid**2)))
 
 
-def fit_timesync(timesync: pd.DataFrame) -> ClockMap:
+def _column(table: Table, name: str, dtype: npt.DTypeLike) -> npt.NDArray[Any]:
+    """One column of a DataFrame or Columns table as a numpy array of ``dtype``."""
+    return np.asarray(table[name], dtype=dtype)
+
+
+def fit_timesync(timesync: Table) -> ClockMap:
     """Clock map from TIMESYNC rows (``t_ns`` receive time, ``tc1``, ``ts1`` in ns)."""
-    replies = timesync[(timesync["tc1"] > 0) & (timesync["ts1"] > 0)]
-    replies = replies[replies["t_ns"] >= replies["ts1"]]  # a reply cannot arrive before the ask
-    if len(replies) < MIN_TIMESYNC_PAIRS:
-        raise ClockSyncError(f"{len(replies)} TIMESYNC replies; at least 2 are needed for a fit")
-    tc1 = replies["tc1"].to_numpy(np.int64)
-    ts1 = replies["ts1"].to_numpy(np.int64)
-    recv = replies["t_ns"].to_numpy(np.int64)
+    tc1 = _column(timesync, "tc1", np.int64)
+    ts1 = _column(timesync, "ts1", np.int64)
+    recv = _column(timesync, "t_ns", np.int64)
+    # Answered asks only, and a reply cannot arrive before the ask.
+    replies = (tc1 > 0) & (ts1 > 0) & (recv >= ts1)
+    tc1, ts1, recv = tc1[replies], ts1[replies], recv[replies]
+    if len(recv) < MIN_TIMESYNC_PAIRS:
+        raise ClockSyncError(f"{len(recv)} TIMESYNC replies; at least 2 are needed for a fit")
     # Midpoint in int64 relative to the first ask, so float64 keeps sub-ns resolution.
     ref_c, ref_s = int(ts1[0]), int(tc1[0])
     mid = ((ts1 - ref_c) + (recv - ts1) / 2.0).astype(np.float64)
@@ -124,14 +134,14 @@ def fit_timesync(timesync: pd.DataFrame) -> ClockMap:
         offset_std_s=sa / 1e9,
         drift_std_ppm=sb / b**2 * 1e6,
         residual_rms_s=rms / 1e9,
-        n=len(replies),
+        n=len(recv),
         method="timesync",
     )
 
 
-def angular_rate_magnitude_imu(imu: pd.DataFrame) -> FloatArray:
+def angular_rate_magnitude_imu(imu: Table) -> FloatArray:
     """|ω| from an IMU table's gx, gy, gz (rad/s)."""
-    g = imu[["gx", "gy", "gz"]].to_numpy(np.float64)
+    g = np.column_stack([_column(imu, c, np.float64) for c in ("gx", "gy", "gz")])
     return np.asarray(np.linalg.norm(g, axis=1), dtype=np.float64)
 
 
@@ -333,29 +343,27 @@ def fit_xcorr(
     )
 
 
-def fit_xcorr_imu(source_imu: pd.DataFrame, ref_imu: pd.DataFrame) -> ClockMap:
+def fit_xcorr_imu(source_imu: Table, ref_imu: Table) -> ClockMap:
     """``fit_xcorr`` on two IMU tables with ``t_ns`` (gyro magnitude)."""
     return fit_xcorr(
-        source_imu["t_ns"].to_numpy(np.int64),
+        _column(source_imu, "t_ns", np.int64),
         angular_rate_magnitude_imu(source_imu),
-        ref_imu["t_ns"].to_numpy(np.int64),
+        _column(ref_imu, "t_ns", np.int64),
         angular_rate_magnitude_imu(ref_imu),
     )
 
 
-def estimate_latency(
-    pose: pd.DataFrame, imu: pd.DataFrame, *, max_lag_s: float = 0.1
-) -> tuple[float, float]:
+def estimate_latency(pose: Table, imu: Table, *, max_lag_s: float = 0.1) -> tuple[float, float]:
     """Vicon latency relative to the gyro and its 1σ (s, positive = pose later); t_ns tables."""
-    t_ns = pose["t_ns"].to_numpy(np.int64)
-    q = pose[["qw", "qx", "qy", "qz"]].to_numpy(np.float64)
+    t_ns = _column(pose, "t_ns", np.int64)
+    q = np.column_stack([_column(pose, c, np.float64) for c in ("qw", "qx", "qy", "qz")])
     good = np.all(np.isfinite(q), axis=1)
     if np.count_nonzero(good) < 50 or len(imu) < 50:
         raise ClockSyncError("too few pose or IMU samples to estimate the Vicon latency")
     mid, w = angular_rate_from_pose(t_ns[good], q[good])
     rate_pose = np.linalg.norm(w, axis=1)
     rate_imu = angular_rate_magnitude_imu(imu)
-    t_imu = imu["t_ns"].to_numpy(np.int64)
+    t_imu = _column(imu, "t_ns", np.int64)
     dt_ns = 1_000_000
     t0 = max(int(mid[0]), int(t_imu[0]))
     t1 = min(int(mid[-1]), int(t_imu[-1]))

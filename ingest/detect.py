@@ -1,4 +1,9 @@
-"""Recognise a flight log's format from its content (magic bytes), never from its extension."""
+"""Recognise a flight log's format from its content (magic bytes), never from its extension.
+
+The one place that sniffs a log: ``locate_log`` is called once per input on the way in, and the
+``LogFormat`` it returns is passed down to the reader (``ros_reader.read_ros_columns(fmt=…)``),
+which does not look at the magic again.
+"""
 
 from __future__ import annotations
 
@@ -84,7 +89,7 @@ def detect_format(path: Path | str) -> LogFormat:
     except OSError as exc:
         raise LogFormatError(path, f"cannot be read ({exc.strerror})") from exc
     if not head:
-        raise LogFormatError(path, "file is empty")
+        raise LogFormatError(path, "empty file")
     if head.startswith(_MCAP_MAGIC):
         return LogFormat.MCAP
     if head.startswith(_ROSBAG_MAGIC):
@@ -99,6 +104,24 @@ def detect_format(path: Path | str) -> LogFormat:
         return LogFormat.TLOG
     raise LogFormatError(
         path,
-        "not a recognised flight log (expected MCAP, ROS 1 bag, ROS 2 bag, MAVLink tlog, "
-        f"DataFlash .bin or ULog; first bytes {head[:8].hex(' ')})",
+        "not a recognised flight log (unknown magic; expected MCAP, ROS 1 bag, ROS 2 bag, "
+        f"MAVLink tlog, DataFlash .bin or ULog; first bytes {head[:8].hex(' ')})",
     )
+
+
+def locate_log(path: Path | str) -> tuple[Path, LogFormat]:
+    """The log to read for ``path`` and its format; LogFormatError when ``path`` is no log.
+
+    A ROS 2 bag's SQLite storage file, or its metadata.yaml, names the bag folder.
+    """
+    path = Path(path)
+    if path.name == "metadata.yaml" and path.is_file():
+        return path.parent, LogFormat.ROS2
+    fmt = detect_format(path)
+    if fmt is LogFormat.SQLITE:
+        if not (path.parent / "metadata.yaml").is_file():
+            raise LogFormatError(
+                path, "SQLite file without metadata.yaml beside it; pass the ROS 2 bag folder"
+            )
+        return path.parent, LogFormat.ROS2
+    return path, fmt

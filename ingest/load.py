@@ -17,9 +17,14 @@ runs, or two ROS logs in one run, are refused naming both files. The identity is
 load (never cached): the cache is keyed by content, and a renamed copy is another run.
 
 Cache: ``<cache_dir>/<key>/`` holds every table as Parquet plus ``provenance.json``; the key is the
-sha256 of the input files' contents, the topic map, the required tables and ``INGEST_VERSION``,
-so a changed log, map or ingest version never hits a stale entry. Entries are written to a
-temporary folder and renamed into place. Input logs are only ever opened read-only.
+sha256 of the input files' contents, the topic map and ``INGEST_VERSION``, so a changed log, map
+or ingest version never hits a stale entry (the required tables are checked on every load).
+Entries are written to a temporary folder and renamed into place. Input logs are only ever opened
+read-only.
+
+A saved FlightLog folder (``save_flightlog``'s output, ``fahex-ingest --out DIR``'s runs) is a log
+like the others: ``load_flightlog`` reads it back (``is_saved_flightlog``), with its identity and
+the provenance of the logs it was made from.
 """
 
 from __future__ import annotations
@@ -32,15 +37,16 @@ import os
 import shutil
 import tempfile
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
+from fahex_analysis.columns import Columns, as_columns
 from fahex_analysis.errors import ConfigError, LogFormatError, MissingSignalError, RunIdentityError
 from fahex_analysis.flightlog import (
+    AUX_TABLE_COLUMNS,
     REQUIRED_TABLES,
     TABLE_COLUMNS,
     FlightLog,
@@ -49,12 +55,15 @@ from fahex_analysis.flightlog import (
 )
 from fahex_analysis.identity import log_stem, quote, run_id_from_metadata, run_id_from_name
 from fahex_analysis.ingest import clock
-from fahex_analysis.ingest.detect import ROS_FORMATS, LogFormat, detect_format
+from fahex_analysis.ingest.detect import ROS_FORMATS, LogFormat, locate_log
 from fahex_analysis.ingest.errtext import lost_data_note
 from fahex_analysis.ingest.quiet import captured_output
-from fahex_analysis.ingest.timeline import clean_table
+from fahex_analysis.ingest.timeline import clean_columns_stats
 from fahex_analysis.ingest.topics import TopicMap
 from fahex_analysis.lazytables import LazyTables, TableReader
+
+if TYPE_CHECKING:  # DataFrames are built for callers; ingesting and saving never need pandas
+    import pandas as pd
 
 # 2: the run identity is no longer cached (it depends on the file names, found at each load).
 INGEST_VERSION = "2"
@@ -63,6 +72,8 @@ SAVED_VERSION = 1
 PROVENANCE_FILE = "provenance.json"
 # Reader-internal tables that feed the clock mapping but are not part of a FlightLog.
 _INTERNAL_TABLES = frozenset({"timesync"})
+# Every table a saved FlightLog may hold: the declared ones and the flight-controller-only ones.
+_SAVED_TABLES: dict[str, list[str]] = {**TABLE_COLUMNS, **AUX_TABLE_COLUMNS}
 _HASH_BLOCK = 1 << 20
 
 
@@ -100,15 +111,8 @@ def _hash_file(path: Path, digest: Any) -> int:
 
 
 def _locate(path: Path) -> tuple[Path, LogFormat]:
-    """Detect ``path``'s format (a bare .db3 becomes its bag folder)."""
-    fmt = detect_format(path)
-    if fmt is LogFormat.SQLITE:
-        if not (path.parent / "metadata.yaml").is_file():
-            raise LogFormatError(
-                path, "SQLite file without metadata.yaml beside it; pass the ROS 2 bag folder"
-            )
-        path, fmt = path.parent, LogFormat.ROS2
-    return path, fmt
+    """Detect ``path``'s format, once (a bare .db3 becomes its bag folder); see ``locate_log``."""
+    return locate_log(path)
 
 
 def _digest(path: Path) -> tuple[int, str]:
@@ -166,12 +170,14 @@ class _Hashing:
 
 def _read_source(
     source: Source, topic_map: TopicMap, provenance: Provenance
-) -> dict[str, pd.DataFrame]:
+) -> Mapping[str, Columns | pd.DataFrame]:
     """The reader's tables (``t_ns`` on the source's clock) for one source."""
     if source.format in ROS_FORMATS:
-        from fahex_analysis.ingest.ros_reader import read_ros_log
+        from fahex_analysis.ingest.ros_reader import read_ros_columns
 
-        return read_ros_log(source.path, topic_map, provenance, required=())
+        return dict(
+            read_ros_columns(source.path, topic_map, provenance, fmt=source.format, required=())
+        )
     # pymavlink and pyulog print diagnostics about damaged records to stdout/stderr; those lines
     # quote log bytes and would reach the terminal raw, so they are captured and counted instead.
     with captured_output() as chatter:
@@ -208,14 +214,17 @@ def default_cache_dir() -> Path:
     return Path(base) / "fahex-analysis" / "ingest"
 
 
-def cache_key(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[str]) -> str:
-    """Hex key of an ingest result: input contents, topic map, required tables, ingest version."""
+def cache_key(sources: Sequence[Source], topic_map: TopicMap) -> str:
+    """Hex key of an ingest result: input contents, topic map, ingest version.
+
+    The required tables are not part of it: they decide only whether a result is refused
+    (checked on every load, cached or not), never what the tables hold.
+    """
     payload = json.dumps(
         {
             "ingest_version": INGEST_VERSION,
             "sources": [[str(s.format), s.sha256] for s in sources],
             "topic_map": dict(topic_map),
-            "required": list(required),
         },
         sort_keys=True,
     )
@@ -239,26 +248,23 @@ def _provenance_json(flightlog: FlightLog) -> dict[str, Any]:
         "version": SAVED_VERSION,
         "run": None if flightlog.run is None else dataclasses.asdict(flightlog.run),
         "tables": sorted(flightlog.tables),
+        # What replay would need but the log lacks (ingest wrote the rest); informative only.
+        "missing_tables": missing_tables(flightlog),
         "provenance": dataclasses.asdict(flightlog.provenance),
     }
 
 
-def _write_parquet(frame: pd.DataFrame, path: Path) -> None:
+def _write_parquet(frame: Columns, path: Path) -> None:
     """One table as Parquet, dictionary-encoding only its non-float columns.
 
     Float signals hardly ever repeat: pyarrow's dictionary attempt on them was ~3/4 of the write
-    time and made the files larger. The columns, values and schema read back are unchanged.
+    time and made the files larger. Written from numpy columns (no pandas metadata): read back
+    with ``pandas.read_parquet`` they are the frame ``frame.to_pandas()`` gives.
     """
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
-    dictionary = [str(c) for c in frame.columns if frame[c].dtype.kind not in "fc"]
-    # What ``frame.to_parquet(path, index=False, engine="pyarrow")`` writes, byte for byte, but
-    # converted in this thread: pyarrow's conversion threads cost more than they gain here.
-    table = pa.Table.from_pandas(frame, preserve_index=False, nthreads=1)
-    if frame.attrs:
-        meta = {**(table.schema.metadata or {}), b"PANDAS_ATTRS": json.dumps(frame.attrs).encode()}
-        table = table.replace_schema_metadata(meta)
+    dictionary = [c for c in frame.columns if frame[c].dtype.kind not in "fc"]
+    table = frame.to_arrow()
     pq.write_table(table, str(path), compression="snappy", use_dictionary=dictionary or False)
 
 
@@ -269,8 +275,8 @@ def save_flightlog(flightlog: FlightLog, out_dir: Path) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     tmp.chmod(0o755)  # mkdtemp creates 0700; ingest outputs are for sharing
     try:
-        for name, frame in flightlog.tables.items():
-            _write_parquet(frame, tmp / f"{name}.parquet")
+        for name in flightlog.tables:
+            _write_parquet(flightlog.columns(name), tmp / f"{name}.parquet")
         with (tmp / PROVENANCE_FILE).open("w", encoding="utf-8") as stream:
             json.dump(_provenance_json(flightlog), stream, indent=1, sort_keys=True)
         _replace_dir(tmp, out_dir)
@@ -284,6 +290,8 @@ def _parquet_reader(directory: Path) -> TableReader:
     """``read(name, columns)`` of the tables saved in ``directory`` (LazyTables' reader)."""
 
     def read(name: str, columns: Sequence[str] | None) -> pd.DataFrame:
+        import pandas as pd
+
         path = directory / f"{name}.parquet"
         try:
             if columns is None:
@@ -319,7 +327,7 @@ def _saved_problem(meta: dict[str, Any], directory: Path) -> str | None:
     its canonical columns: a damaged cache entry must be rebuilt, not trusted.
     """
     names = meta.get("tables")
-    if not isinstance(names, list) or not all(n in TABLE_COLUMNS for n in names):
+    if not isinstance(names, list) or not all(n in _SAVED_TABLES for n in names):
         return f"'tables' must list known table names, got {str(names)[:80]}"
     if not (meta.get("run") is None or isinstance(meta.get("run"), dict)):
         return "'run' must be an object or null"
@@ -341,13 +349,31 @@ def _saved_problem(meta: dict[str, Any], directory: Path) -> str | None:
             return f"table file {path.name} unreadable ({exc})"
         # A saved table may hold a subset of its declared columns (a foreign log has no
         # controller internals), but never other columns, and always its time column.
-        known = set(TABLE_COLUMNS[name])
+        known = set(_SAVED_TABLES[name])
         foreign = sorted(have - known - {"__index_level_0__"})
         if foreign:
             return f"table {name} has unknown columns {', '.join(foreign[:5])}"
-        if TABLE_COLUMNS[name][0] not in have:
-            return f"table {name} lacks its time column {TABLE_COLUMNS[name][0]}"
+        if _SAVED_TABLES[name][0] not in have:
+            return f"table {name} lacks its time column {_SAVED_TABLES[name][0]}"
     return None
+
+
+def missing_tables(flightlog: FlightLog) -> list[str]:
+    """The tables of ``REQUIRED_TABLES`` (what replay reads) that ``flightlog`` does not have."""
+    return [name for name in REQUIRED_TABLES if name not in flightlog.tables]
+
+
+def is_saved_flightlog(path: Path) -> bool:
+    """Whether ``path`` is a folder holding a saved FlightLog (``fahex-ingest --out``'s runs).
+
+    A folder with ``provenance.json`` and no ``metadata.yaml`` (a ROS 2 bag's) counts: a damaged
+    one is then refused by ``read_saved_flightlog`` with its reason, not as "not a bag".
+    """
+    path = Path(path)
+    try:
+        return (path / PROVENANCE_FILE).is_file() and not (path / "metadata.yaml").exists()
+    except OSError:
+        return False
 
 
 def read_saved_flightlog(directory: Path) -> FlightLog:
@@ -487,13 +513,13 @@ def identify_run(
 
 
 def _clean_each(
-    tables: dict[str, pd.DataFrame], source: str = ""
-) -> dict[str, tuple[pd.DataFrame, Provenance]]:
+    tables: Mapping[str, Columns | pd.DataFrame], source: str = ""
+) -> dict[str, tuple[Columns, Provenance]]:
     """Clean every table, each with its own provenance so dropped tables leave no counts."""
     out = {}
     for name, frame in tables.items():
         scratch = Provenance()
-        out[name] = (clean_table(name, frame, scratch, source), scratch)
+        out[name] = (clean_columns_stats(name, as_columns(frame), scratch, source)[0], scratch)
     return out
 
 
@@ -505,8 +531,8 @@ def _absorb(target: Provenance, part: Provenance) -> None:
 
 def _map_clock(
     source: Source,
-    tables: dict[str, pd.DataFrame],
-    primary_tables: dict[str, pd.DataFrame],
+    tables: dict[str, Columns],
+    primary_tables: dict[str, Columns],
     provenance: Provenance,
 ) -> clock.ClockMap | None:
     """How to put ``source``'s stamps on the primary clock; None when no way is found."""
@@ -531,21 +557,19 @@ def _map_clock(
         return None
 
 
-def _finish_table(name: str, frame: pd.DataFrame, origin_ns: int) -> pd.DataFrame:
+def _finish_table(name: str, frame: Columns, origin_ns: int) -> Columns:
     """``t_ns`` → ``t`` (s since origin, exact int64 difference first), canonical column order."""
-    t = (frame["t_ns"].to_numpy(np.int64) - np.int64(origin_ns)).astype(np.float64) / 1e9
-    out = frame.drop(columns=["t_ns"])
-    out.insert(0, "t", t)
+    t = (np.asarray(frame["t_ns"], np.int64) - np.int64(origin_ns)).astype(np.float64) / 1e9
+    rest = [c for c in frame.columns if c != "t_ns"]
     canonical = TABLE_COLUMNS.get(name)
-    if canonical is not None:
-        for c in canonical:
-            if c not in out.columns:
-                out[c] = np.nan
-        out = out[canonical + [c for c in out.columns if c not in canonical]]
-    return out.reset_index(drop=True)
+    order = rest if canonical is None else canonical[1:] + [c for c in rest if c not in canonical]
+    out = Columns({"t": t}, n=len(frame))
+    for c in order:
+        out[c] = frame[c] if c in frame else np.full(len(frame), np.nan)
+    return out
 
 
-def _vicon_latency(tables: dict[str, pd.DataFrame], provenance: Provenance) -> None:
+def _vicon_latency(tables: dict[str, Columns], provenance: Provenance) -> None:
     pose, imu = tables.get("pose"), tables.get("imu")
     if pose is None or imu is None:
         return
@@ -562,7 +586,7 @@ def _ingest(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[s
     primary = sources[primary_index]
     ordered = [primary] + [s for i, s in enumerate(sources) if i != primary_index]
 
-    merged: dict[str, pd.DataFrame] = {}
+    merged: dict[str, Columns] = {}
     primary_names: list[str] = []
     for source in ordered:
         read_prov = Provenance()
@@ -586,7 +610,8 @@ def _ingest(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[s
                 if name in merged or name in _INTERNAL_TABLES or not len(frame):
                     continue  # the primary's signals win
                 if mapping is not None:
-                    frame = frame.assign(t_ns=mapping.apply(frame["t_ns"].to_numpy(np.int64)))
+                    frame = frame.copy()
+                    frame["t_ns"] = mapping.apply(np.asarray(frame["t_ns"], np.int64))
                 merged[name] = frame
                 _absorb(provenance, part)
         else:
@@ -616,9 +641,24 @@ def _ingest(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[s
                 primary.path, name, present, cause=lost_data_note(provenance.repairs)
             )
         provenance.warn(f"no '{name}' signal in {', '.join(s.path.name for s in sources)}")
-    tables = {name: _finish_table(name, merged[name], origin_ns) for name in present}
+    finished = {name: _finish_table(name, merged[name], origin_ns) for name in present}
+    # DataFrames are built when a caller asks for a table: saving and summarising a run (all
+    # that fahex-ingest does) work on the columns and never import pandas.
+    lazy = LazyTables(present, _columns_reader(finished), columnar=finished)
     # No identity here: it depends on the file names, and this result is cached by content.
-    return FlightLog(tables=tables, run=None, provenance=provenance)
+    return FlightLog(tables=lazy, run=None, provenance=provenance)
+
+
+def _columns_reader(tables: dict[str, Columns]) -> TableReader:
+    """``read(name, columns)`` of in-memory Columns tables, as DataFrames (LazyTables' reader)."""
+
+    def read(name: str, columns: Sequence[str] | None) -> pd.DataFrame:
+        table = tables[name]
+        if columns is not None:
+            table = table.select([c for c in table.columns if c in set(columns)])
+        return table.to_pandas()
+
+    return read
 
 
 def _check_companions(sources: Sequence[Source]) -> None:
@@ -669,6 +709,35 @@ def group_by_run(paths: Sequence[Path]) -> dict[str, list[Path]]:
     return groups
 
 
+def _check_required(
+    flightlog: FlightLog, sources: Sequence[Source], required: Sequence[str]
+) -> None:
+    """MissingSignalError for the first of ``required`` that a (cached) result lacks."""
+    primary = next((s.path for s in sources if s.format in ROS_FORMATS), sources[0].path)
+    for name in REQUIRED_TABLES:
+        if name in required and name not in flightlog.tables:
+            cause = lost_data_note(flightlog.provenance.repairs)
+            raise MissingSignalError(primary, name, sorted(flightlog.tables), cause=cause)
+
+
+def _load_saved(directory: Path, required: Sequence[str]) -> FlightLog:
+    """A saved FlightLog folder as a log: its tables, identity (else the folder name's) and sources.
+
+    ``provenance.sources`` stay those of the logs it was made from (paths and content hashes),
+    so a report of saved folders names and checks the same logs as one of the raw files.
+    """
+    flightlog = read_saved_flightlog(directory)
+    for name in required:
+        if name not in flightlog.tables:
+            raise MissingSignalError(directory, name, sorted(flightlog.tables))
+    if flightlog.run is None:
+        try:
+            flightlog.run = run_id_from_name(directory)
+        except RunIdentityError as exc:
+            flightlog.provenance.warn(f"{directory}: folder name identity ignored: {exc}")
+    return flightlog
+
+
 def _is_file(path: Path) -> bool:
     # Path.is_file raises on EACCES (an unreadable cache folder): treat that as a miss.
     try:
@@ -687,14 +756,25 @@ def load_flightlog(
 ) -> FlightLog:
     """Ingest the log file(s) of one run into a FlightLog (cached by content hash).
 
-    ``required`` lists the tables whose absence raises MissingSignalError; pass ``()`` for
-    foreign logs (``fahex-ingest --allow-missing``): what is missing is then only warned about.
+    ``required`` lists the tables whose absence raises MissingSignalError; pass ``()`` to take
+    what the log has (what is missing is then only warned about, ``missing_tables``).
+    A saved FlightLog folder (``is_saved_flightlog``: fahex-ingest's output) is a log too: its
+    tables are read as saved (``topic_map`` and the cache do not apply to it).
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
     path_list = [Path(p) for p in paths]
     if not path_list:
         raise ValueError("load_flightlog needs at least one log path")
+    saved = [p for p in path_list if is_saved_flightlog(p)]
+    if saved:
+        if len(path_list) > 1:
+            raise LogFormatError(
+                saved[0],
+                "a saved FlightLog folder is a whole run; give it alone, not with "
+                f"{', '.join(str(p) for p in path_list if p != saved[0])}",
+            )
+        return _load_saved(saved[0], required)
     topic_map = topic_map if topic_map is not None else TopicMap()
     cache_dir = Path(cache_dir) if cache_dir is not None else None
     required = tuple(required)
@@ -714,7 +794,7 @@ def load_flightlog(
     damaged: str | None = None
     if use_cache:
         entry = (cache_dir if cache_dir is not None else default_cache_dir()) / cache_key(
-            sources, topic_map, required
+            sources, topic_map
         )
         if _is_file(entry / PROVENANCE_FILE):
             try:
@@ -724,6 +804,7 @@ def load_flightlog(
             if cached is not None:
                 # Same contents, maybe other paths: report where the logs are now.
                 cached.provenance.sources = [s.record() for s in sources]
+                _check_required(cached, sources, required)
                 return _identified(cached, sources)
     try:
         flightlog = _ingest(sources, topic_map, required)

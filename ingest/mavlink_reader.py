@@ -3,7 +3,7 @@
 Both come from the flight controller: every returned table has an int64 ``t_ns`` on the
 flight-controller clock (the message's own ``time_usec`` / ``time_boot_ms`` / ``TimeUS``), and the
 columns of ``TABLE_COLUMNS`` otherwise. MAVLink and ArduPilot use NED/FRD; everything is
-converted to the project's ENU/FLU with ``fahex_analysis.ingest.frames``.
+converted to the project's ENU/FLU with ``fahex_analysis.frames``.
 
 Tables produced when the log has the signal:
 
@@ -42,7 +42,7 @@ import pandas as pd
 
 from fahex_analysis.errors import LogFormatError
 from fahex_analysis.flightlog import Provenance
-from fahex_analysis.ingest.frames import (
+from fahex_analysis.frames import (
     enu_from_ned,
     flu_from_frd,
     q_enu_flu_from_ned_frd,

@@ -18,13 +18,16 @@ on the number of rows, never on the time span the stamps cover.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, overload
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
+from fahex_analysis.columns import Columns, as_columns
 from fahex_analysis.flightlog import Provenance
+
+if TYPE_CHECKING:  # readers of MAVLink and ULog logs hand in DataFrames; the ROS path does not
+    import pandas as pd
 
 GAP_FACTOR = 3.0  # an interval longer than this many median periods is a gap
 RATE_DROP_FRACTION = 0.5  # a window with fewer than this fraction of the nominal samples
@@ -110,7 +113,7 @@ def checked_quaternions(
     silently); ``clean_table`` calls it on every table with ``qw``…``qz``.
     """
     # frames imports scipy.spatial; only tables with quaternions need it.
-    from fahex_analysis.ingest.frames import check_quaternions
+    from fahex_analysis.frames import check_quaternions
 
     q, check = check_quaternions(q_wxyz)
     where = f"{source}: {name}" if source else name
@@ -121,29 +124,6 @@ def checked_quaternions(
         provenance.count(f"{name}.non_unit_quaternions", check.non_unit)
         provenance.warn(f"{where}: {check.non_unit} quaternions of norm ≠ 1 normalised")
     return q
-
-
-def _physical(name: str, frame: pd.DataFrame, provenance: Provenance, source: str) -> pd.DataFrame:
-    """Quaternions checked, impossible rotor speeds → NaN; each repair counted."""
-    if len(frame) and all(c in frame.columns for c in QUATERNION_COLUMNS):
-        raw = frame[list(QUATERNION_COLUMNS)].to_numpy(dtype=np.float64)
-        q = checked_quaternions(name, raw, provenance, source)
-        if q is not raw:
-            frame = frame.copy()
-            frame[list(QUATERNION_COLUMNS)] = q
-    if name == "esc" and "speed" in frame.columns and len(frame):
-        speed = frame["speed"].to_numpy(dtype=np.float64)
-        wild = (speed < 0.0) | (speed > MAX_ROTOR_SPEED_RAD_S)
-        n = int(np.count_nonzero(wild))
-        if n:
-            frame = frame.copy()
-            frame["speed"] = np.where(wild, np.nan, speed)
-            provenance.count("esc.speed_out_of_range", n)
-            provenance.warn(
-                f"{source + ': ' if source else ''}esc: {n} rotor speeds below 0 or above "
-                f"{MAX_ROTOR_SPEED_RAD_S:.0f} rad/s set to NaN"
-            )
-    return frame
 
 
 def _count_backwards(t_ns: np.ndarray) -> int:
@@ -225,80 +205,182 @@ def _rate_drops(t_ns: np.ndarray, n_windows: int, window_s: float, minimum: floa
     return int(np.count_nonzero(counts < minimum)) + (empty if minimum > 0 else 0)
 
 
-def _nan_rows(frame: pd.DataFrame) -> tuple[pd.DataFrame, int]:
-    """Replace ±Inf with NaN in numeric columns; count rows with a non-finite value.
+def _missing(values: npt.NDArray[np.generic]) -> npt.NDArray[np.bool_]:
+    """Mask of missing entries: NaN in float columns, None/NaN in object columns."""
+    if values.dtype.kind == "f":
+        return np.isnan(values)
+    if values.dtype == object:
+        return np.fromiter(
+            (v is None or (isinstance(v, float) and v != v) for v in values), bool, len(values)
+        )
+    return np.zeros(len(values), dtype=bool)
+
+
+def _group_codes(values: npt.NDArray[np.generic]) -> npt.NDArray[np.int64]:
+    """Integer code per row for the group key ``values``; -1 where the key is missing.
+
+    Rows without a key belong to no group (as in a pandas ``groupby``): they are not checked for
+    time running backwards, gaps or rate drops, and are duplicates only of each other.
+    """
+    missing = _missing(values)
+    codes = np.full(len(values), -1, dtype=np.int64)
+    present = ~missing
+    if present.any():
+        keys = values[present]
+        if keys.dtype == object:
+            keys = keys.astype(str)
+        codes[present] = np.unique(keys, return_inverse=True)[1].reshape(-1)
+    return codes
+
+
+def _groups(codes: npt.NDArray[np.int64]) -> list[npt.NDArray[np.intp]]:
+    """Row indices of each group (codes ≥ 0), in code order, rows in table order."""
+    if not len(codes):
+        return []
+    order = np.argsort(codes, kind="stable")
+    sorted_codes = codes[order]
+    starts = np.flatnonzero(np.diff(sorted_codes, prepend=sorted_codes[0] - 1))
+    parts = np.split(order, starts[1:])
+    return [part for part in parts if codes[part[0]] >= 0]
+
+
+def _duplicated(t_ns: npt.NDArray[np.int64], codes: npt.NDArray[np.int64] | None) -> np.ndarray:
+    """Rows repeating an earlier row's (stamp, key): every copy but the first in table order."""
+    flagged = np.zeros(len(t_ns), dtype=bool)
+    if len(t_ns) < 2:
+        return flagged
+    if codes is None:
+        if np.all(t_ns[1:] >= t_ns[:-1]):
+            flagged[1:] = t_ns[1:] == t_ns[:-1]
+            return flagged
+        order = np.argsort(t_ns, kind="stable")
+        same = t_ns[order][1:] == t_ns[order][:-1]
+    else:
+        order = np.lexsort((codes, t_ns))  # stable: equal pairs keep the table's order
+        same = (t_ns[order][1:] == t_ns[order][:-1]) & (codes[order][1:] == codes[order][:-1])
+    flagged[order[1:][same]] = True
+    return flagged
+
+
+def _nan_rows(frame: Columns) -> tuple[Columns, int]:
+    """Replace ±Inf with NaN in float columns; count rows with a non-finite value.
 
     Columns that are NaN throughout (a signal the source simply does not have, e.g. position in a
     state built from an attitude message) are not counted as bad samples.
     """
-    numeric = [
-        c for c in frame.columns if c != "t_ns" and pd.api.types.is_float_dtype(frame[c].dtype)
-    ]
-    if not numeric:
+    numeric = [c for c in frame.columns if c != "t_ns" and frame[c].dtype.kind == "f"]
+    if not numeric or not len(frame):
         return frame, 0
-    values = frame[numeric].to_numpy(dtype=np.float64, copy=True)
-    infinite = np.isinf(values)
-    if infinite.any():
-        values[infinite] = np.nan
+    bad_rows = np.zeros(len(frame), dtype=bool)
+    replaced: dict[str, npt.NDArray[np.float64]] = {}
+    for c in numeric:
+        values = frame[c]
+        infinite = np.isinf(values)
+        if infinite.any():
+            values = np.where(infinite, np.nan, values).astype(values.dtype)
+            replaced[c] = values
+        bad = np.isnan(values)
+        if not bad.all():
+            bad_rows |= bad
+    if replaced:
         frame = frame.copy()
-        frame[numeric] = values
-    bad = np.isnan(values)
-    present = ~np.all(bad, axis=0)
-    return frame, int(np.count_nonzero(np.any(bad[:, present], axis=1)))
+        for c, values in replaced.items():
+            frame[c] = values
+    return frame, int(np.count_nonzero(bad_rows))
 
 
-def clean_table(
-    name: str, frame: pd.DataFrame, provenance: Provenance, source: str = ""
-) -> pd.DataFrame:
-    """Sort, de-duplicate and check one table with an int64 ``t_ns`` column; counts → provenance.
+def _physical(name: str, frame: Columns, provenance: Provenance, source: str) -> Columns:
+    """Quaternions checked, impossible rotor speeds → NaN; each repair counted."""
+    if len(frame) and all(c in frame for c in QUATERNION_COLUMNS):
+        raw = frame.matrix(QUATERNION_COLUMNS)
+        q = checked_quaternions(name, raw, provenance, source)
+        if q is not raw:
+            frame = frame.copy()
+            for i, c in enumerate(QUATERNION_COLUMNS):
+                frame[c] = q[:, i]
+    if name == "esc" and "speed" in frame and len(frame):
+        speed = np.asarray(frame["speed"], dtype=np.float64)
+        wild = (speed < 0.0) | (speed > MAX_ROTOR_SPEED_RAD_S)
+        n = int(np.count_nonzero(wild))
+        if n:
+            frame = frame.copy()
+            frame["speed"] = np.where(wild, np.nan, speed)
+            provenance.count("esc.speed_out_of_range", n)
+            provenance.warn(
+                f"{source + ': ' if source else ''}esc: {n} rotor speeds below 0 or above "
+                f"{MAX_ROTOR_SPEED_RAD_S:.0f} rad/s set to NaN"
+            )
+    return frame
 
-    ``source`` (a file name) prefixes the warnings that concern the source, not one stamp.
-    """
-    return clean_table_stats(name, frame, provenance, source)[0]
 
-
-def _all_nan_columns(name: str, frame: pd.DataFrame) -> list[str]:
+def _all_nan_columns(name: str, frame: Columns) -> list[str]:
     """The ``SIGNAL_COLUMNS`` of ``name`` that are NaN in every row (none for an empty table)."""
     if not len(frame):
         return []
-    return [
-        c
-        for c in SIGNAL_COLUMNS.get(name, ())
-        if c in frame.columns and not frame[c].notna().to_numpy().any()
-    ]
+    return [c for c in SIGNAL_COLUMNS.get(name, ()) if c in frame and _missing(frame[c]).all()]
+
+
+@overload
+def clean_table(
+    name: str, frame: pd.DataFrame, provenance: Provenance, source: str = ""
+) -> pd.DataFrame: ...
+@overload
+def clean_table(name: str, frame: Columns, provenance: Provenance, source: str = "") -> Columns: ...
+def clean_table(
+    name: str, frame: pd.DataFrame | Columns, provenance: Provenance, source: str = ""
+) -> pd.DataFrame | Columns:
+    """Sort, de-duplicate and check one table with an int64 ``t_ns`` column; counts → provenance.
+
+    ``source`` (a file name) prefixes the warnings that concern the source, not one stamp.
+    A DataFrame comes back as a DataFrame (RangeIndex), Columns as Columns.
+    """
+    cleaned = clean_columns_stats(name, as_columns(frame), provenance, source)[0]
+    return cleaned if isinstance(frame, Columns) else cleaned.to_pandas()
 
 
 def clean_table_stats(
-    name: str, frame: pd.DataFrame, provenance: Provenance, source: str = ""
+    name: str, frame: pd.DataFrame | Columns, provenance: Provenance, source: str = ""
 ) -> tuple[pd.DataFrame, TimelineStats]:
-    """As ``clean_table`` and also return the counts and the nominal rate of the table."""
-    if "t_ns" not in frame.columns:
-        raise ValueError(f"table '{name}' has no t_ns column (columns: {list(frame.columns)})")
-    frame = frame.reset_index(drop=True)
-    frame["t_ns"] = frame["t_ns"].astype(np.int64)
+    """As ``clean_table`` on a DataFrame, and also the counts and nominal rate of the table."""
+    cleaned, stats = clean_columns_stats(name, as_columns(frame), provenance, source)
+    return cleaned.to_pandas(), stats
+
+
+def clean_columns_stats(
+    name: str, frame: Columns, provenance: Provenance, source: str = ""
+) -> tuple[Columns, TimelineStats]:
+    """``clean_table`` of a ``Columns`` table, with the counts and the nominal rate found."""
+    if "t_ns" not in frame:
+        raise ValueError(f"table '{name}' has no t_ns column (columns: {frame.columns})")
+    frame = frame.copy()
+    frame["t_ns"] = np.asarray(frame["t_ns"]).astype(np.int64)
     key = GROUP_KEYS.get(name)
-    if key is not None and key not in frame.columns:
+    if key is not None and key not in frame:
         key = None
 
     # First, so that a stray stamp neither counts as time running backwards nor as a gap.
-    outliers = _outlier_rows(frame["t_ns"].to_numpy())
+    outliers = _outlier_rows(frame["t_ns"])
     outlier_stamps = int(np.count_nonzero(outliers))
     if outlier_stamps:
-        frame = frame.loc[~outliers].reset_index(drop=True)
+        frame = frame.take(~outliers)
 
-    if key is None:
-        backwards = _count_backwards(frame["t_ns"].to_numpy())
+    codes = None if key is None else _group_codes(frame[key])
+    t_ns = frame["t_ns"]
+    if codes is None:
+        backwards = _count_backwards(t_ns)
     else:
-        backwards = sum(_count_backwards(g.to_numpy()) for _, g in frame.groupby(key)["t_ns"])
+        backwards = sum(_count_backwards(t_ns[rows]) for rows in _groups(codes))
     if backwards:
         # A stable sort keeps the reader's order among equal stamps (first copy wins below).
-        frame = frame.sort_values("t_ns", kind="mergesort").reset_index(drop=True)
+        order = np.argsort(t_ns, kind="stable")
+        frame = frame.take(order)
+        codes = None if codes is None else codes[order]
 
-    subset = ["t_ns"] if key is None else ["t_ns", key]
-    duplicated = frame.duplicated(subset=subset, keep="first").to_numpy()
+    duplicated = _duplicated(frame["t_ns"], codes)
     duplicates = int(np.count_nonzero(duplicated))
     if duplicates:
-        frame = frame.loc[~duplicated].reset_index(drop=True)
+        frame = frame.take(~duplicated)
+        codes = None if codes is None else codes[~duplicated]
 
     frame, nan_samples = _nan_rows(frame)
     frame = _physical(name, frame, provenance, source)
@@ -314,10 +396,11 @@ def clean_table_stats(
     gaps = drops = 0
     rate_hz = max_gap_s = float("nan")
     if name not in IRREGULAR_TABLES:
-        if key is None:
-            gaps, drops, rate_hz, max_gap_s = _gaps_and_drops(frame["t_ns"].to_numpy())
+        t_ns = frame["t_ns"]
+        if codes is None:
+            gaps, drops, rate_hz, max_gap_s = _gaps_and_drops(t_ns)
         else:
-            per_group = [_gaps_and_drops(g.to_numpy()) for _, g in frame.groupby(key)["t_ns"]]
+            per_group = [_gaps_and_drops(t_ns[rows]) for rows in _groups(codes)]
             if per_group:
                 gaps = sum(p[0] for p in per_group)
                 drops = sum(p[1] for p in per_group)

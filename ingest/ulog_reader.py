@@ -1,7 +1,7 @@
 """Read PX4 ULog files via pyulog into tables with ``t_ns`` on the flight-controller clock.
 
 PX4 uses NED (world) and FRD (body); everything is converted to ENU/FLU (see
-``fahex_analysis.ingest.frames``). Sample times are ``timestamp_sample`` when the topic has it,
+``fahex_analysis.frames``). Sample times are ``timestamp_sample`` when the topic has it,
 else ``timestamp`` (µs since boot).
 
 - ``imu``: ``sensor_combined`` (gyro_rad, accelerometer_m_s2);
@@ -26,7 +26,7 @@ import pandas as pd
 
 from fahex_analysis.errors import LogFormatError
 from fahex_analysis.flightlog import Provenance
-from fahex_analysis.ingest.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
+from fahex_analysis.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
 from fahex_analysis.ingest.timeline import (
     NO_STAMP,
     checked_quaternions,

@@ -10,14 +10,32 @@ Lines are thinned to what the figure can show before they are drawn (``decimate.
 min/max per column at twice the PNG resolution, so peaks survive): a run's 10⁴–10⁵ samples per
 line become a few thousand vertices. ``decimate=False`` draws every sample (the reference the
 regression test compares against). Once thinned, a save's cost is matplotlib's per-axes work
-(ticks, text, layout) and the PDF's font subsets, not the lines: ``save_figure`` lays a figure
-out once and draws each file once (``benchmarks/bench_figures.py`` times each figure).
+(ticks, text, layout) and the PDF's font subsets, not the lines. What ``save_figure`` does about
+it (``benchmarks/bench_figures.py`` times each figure, before and after):
+
+- Text is set in a private copy of DejaVu Sans cut, once per process and cached on disk, to the
+  glyphs figures use (``_register_report_fonts``). The PDF embeds fonts as Type 42 (TrueType;
+  IEEE PDF eXpress rejects Type 3) and subsets each with fontTools, which on the full 750 kB
+  face took 0.3–0.5 s per font and file; on the cut face it takes milliseconds. The glyphs,
+  metrics and kerning are DejaVu Sans's: the PNGs are pixel-identical. mathtext keeps the full
+  faces (its only other font set moves sub- and superscripts), so the two figures with
+  ``$…$`` axis labels still pay for one or two full-face subsets.
+- The layout engine runs once, measuring text as the PDF does, and both files are drawn with no
+  engine, so each file is drawn once (savefig alone draws twice per file).
+- After the layout the ticks are held fixed for the two draws (``_ticks_fixed``): the same
+  values and labels, without asking the locators and formatters again on every pass.
+
+Dense lines stay vector in the PDF: decimated, they are no longer where a save spends its time.
+The one process-wide effect is the font registration (the first ``_style()``, not the import):
+a private family added to matplotlib's font manager, which nothing else asks for.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
+import os
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
@@ -204,11 +222,110 @@ def representative_run(e_pos_mean_by_run: Mapping[int, float]) -> int:
 # --- drawing helpers ---------------------------------------------------------------------------
 
 
+# --- fonts ----------------------------------------------------------------------------------------
+
+REPORT_FONT_FAMILY = "Fahex DejaVu Sans"
+"""Private family of the report's text: DejaVu Sans cut to the glyphs figures use (below)."""
+
+# What the figures' text can hold: printable ASCII, Latin-1 (° ± · × µ ²), Greek (mathtext's
+# \theta, \phi, …), general punctuation (dashes, ‖ for a norm, primes), super/subscripts, arrows,
+# the Unicode minus of tick labels and the common maths operators. A character outside it
+# (a log's name in a title) falls back, glyph by glyph, to the full DejaVu Sans.
+_FONT_CODEPOINTS = (
+    *range(0x20, 0x7F),
+    *range(0xA0, 0x100),
+    *range(0x391, 0x3CA),
+    *(0x3D1, 0x3D5, 0x3D6, 0x3F0, 0x3F1, 0x3F5),
+    *range(0x2010, 0x2040),
+    *range(0x2070, 0x20A0),
+    *range(0x2190, 0x219A),
+    *range(0x2200, 0x2270),
+)
+# The source face of each subset, as matplotlib finds it for the default text ("DejaVu Sans")
+# and for mathtext's italic ("DejaVu Sans:italic"): the subset has these files' glyphs.
+_FONT_FACES = (("normal", ""), ("italic", " Oblique"))
+_FONT_CACHE_VERSION = "2"
+
+
+def _subset_font(source: Path, style_suffix: str, cache_dir: Path) -> Path:
+    """``source`` cut to ``_FONT_CODEPOINTS`` under ``REPORT_FONT_FAMILY``, cached by content.
+
+    Everything text layout reads is kept (OS/2 and hhea metrics, PCLT, GPOS kerning, GSUB
+    ligatures, hinting, glyph names) and the head's timestamp is the source's, so the file, and
+    the PDFs that embed it, are byte-identical wherever and whenever it is made.
+    """
+    import hashlib
+
+    import fontTools
+    from fontTools import subset
+
+    data = source.read_bytes()
+    key = hashlib.sha256(data)
+    key.update(repr((_FONT_CODEPOINTS, fontTools.version, _FONT_CACHE_VERSION)).encode())
+    target = cache_dir / f"{source.stem}-{key.hexdigest()[:16]}.ttf"
+    if target.is_file():
+        return target
+    options = subset.Options(
+        glyph_names=True,
+        legacy_kern=True,
+        layout_features=["*"],
+        name_IDs=["*"],
+        name_languages=["*"],
+        notdef_outline=True,
+        recalc_timestamp=False,
+    )
+    # PCLT holds the x-height; FFTM (FontForge's timestamps) fontTools cannot subset.
+    options.drop_tables = [t for t in options.drop_tables if t != "PCLT"] + ["FFTM"]
+    font = subset.load_font(str(source), options)
+    subsetter = subset.Subsetter(options=options)
+    subsetter.populate(unicodes=_FONT_CODEPOINTS)
+    subsetter.subset(font)
+    # A private family, so matplotlib's font manager tells it from the full DejaVu Sans; the
+    # PostScript name (nameID 6) stays, so the PDF names its font "…+DejaVuSans" as before.
+    names = font["name"]
+    for record in names.names:
+        if record.nameID in (1, 16):
+            record.string = REPORT_FONT_FAMILY
+        elif record.nameID in (3, 4):
+            record.string = REPORT_FONT_FAMILY + (style_suffix or " Book")
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    partial = target.with_name(f"{target.name}.{os.getpid()}.partial")
+    font.save(str(partial))
+    os.replace(partial, target)  # atomic: a concurrent report never reads half a font
+    return target
+
+
+@functools.cache
+def _register_report_fonts() -> str:
+    """Subset the text fonts once per process and register them; returns the family name.
+
+    Why: the PDF's Type 42 embedding subsets every font it uses with fontTools, which first
+    decompiles the whole 750 kB DejaVu Sans (0.3–0.5 s a font, twice a figure or more). On a
+    font of the ~400 glyphs figures can use that is a few milliseconds. The glyphs themselves
+    (outlines, advances, kerning) are DejaVu Sans's, so the figures look the same.
+    """
+    import matplotlib
+    from matplotlib import font_manager
+
+    cache_dir = Path(matplotlib.get_cachedir()) / "fahex-report-fonts"
+    for style, suffix in _FONT_FACES:
+        props = font_manager.FontProperties(family="DejaVu Sans", style=style)
+        source = Path(font_manager.findfont(props, fallback_to_default=False))
+        font_manager.fontManager.addfont(_subset_font(source, suffix, cache_dir))
+    return REPORT_FONT_FAMILY
+
+
 @contextlib.contextmanager
 def _style() -> Iterator[None]:
     import matplotlib  # local: the package import must not touch matplotlib state
 
-    with matplotlib.rc_context(dict(_STYLE)):
+    family = _register_report_fonts()
+    # The subset first; a glyph it lacks comes from the full face (matplotlib's fallback).
+    # mathtext ($e_\theta$) keeps the "dejavusans" set and so the full faces: the "custom" set
+    # that could take the subset places sub- and superscripts by other constants (a label's
+    # glyphs move by a fraction of a point), and only two figures' axis labels use it.
+    fonts: dict[RcKeyType, Any] = {"font.family": [family, "DejaVu Sans"]}
+    with matplotlib.rc_context({**_STYLE, **fonts}):
         yield
 
 
@@ -658,6 +775,37 @@ def _lay_out_for_pdf(fig: Figure) -> None:
         fig.dpi = dpi
 
 
+@contextlib.contextmanager
+def _ticks_fixed(fig: Figure) -> Iterator[None]:
+    """Hold every axis's major ticks and labels as they are now, for the draws inside.
+
+    Each draw asks the locator and the formatter again (an axis's ticks are recomputed three
+    or four times per file); once the layout is done they cannot change, so the PDF and the PNG
+    take them as fixed lists, the same values and strings. The originals come back afterwards.
+    """
+    from matplotlib.ticker import FixedFormatter, FixedLocator
+
+    saved = []
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            ticker = axis.major  # shared axes share one Ticker: freeze it once
+            if any(ticker is held for held, _, _ in saved):
+                continue
+            locs = axis.get_majorticklocs()
+            formatter = FixedFormatter(ticker.formatter.format_ticks(locs))
+            formatter.set_offset_string(ticker.formatter.get_offset())
+            formatter.set_axis(axis)
+            locator = FixedLocator(locs)
+            locator.set_axis(axis)
+            saved.append((ticker, ticker.locator, ticker.formatter))
+            ticker.locator, ticker.formatter = locator, formatter
+    try:
+        yield
+    finally:
+        for ticker, locator, formatter in saved:
+            ticker.locator, ticker.formatter = locator, formatter
+
+
 def save_figure(
     fig: Figure, directory: Path, stem: str, *, dpi: int = PNG_DPI
 ) -> tuple[Path, Path]:
@@ -673,8 +821,9 @@ def save_figure(
         _lay_out_for_pdf(fig)
         fig.set_layout_engine(None)
         try:
-            fig.savefig(pdf, format="pdf", metadata={"CreationDate": None, "ModDate": None})
-            fig.savefig(png, format="png", dpi=dpi, metadata={"Software": None})
+            with _ticks_fixed(fig):
+                fig.savefig(pdf, format="pdf", metadata={"CreationDate": None, "ModDate": None})
+                fig.savefig(png, format="png", dpi=dpi, metadata={"Software": None})
         finally:
             fig.set_layout_engine(engine)
     return pdf, png

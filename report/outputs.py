@@ -415,10 +415,12 @@ def render_index_html(
     provenance: Mapping[str, Any],
     options: ReportOptions,
     comparisons: ComparisonTable | None = None,
+    skipped: Sequence[tuple[str, str, str]] = (),
 ) -> str:
     """index.html: the tables (and the GEO vs INDI comparison) as HTML, the PNG figures.
 
-    Every string is escaped.
+    ``skipped``: (run, output, reason) of every output the inputs did not allow, listed in a
+    section of its own. Every string is escaped.
     """
     return (
         html_environment()
@@ -430,6 +432,7 @@ def render_index_html(
             if comparisons is None
             else Markup(render_comparison_html(comparisons)),
             figures=[{"png": f"figures/{f.stem}.png", "caption": f.caption} for f in figures_out],
+            skipped=[{"run": r, "output": o, "reason": why} for r, o, why in skipped],
         )
     )
 
@@ -524,6 +527,7 @@ def _stage_report(
     metrics_json_extra: Mapping[str, Any] | None,
     opts: ReportOptions,
     comparisons: ComparisonTable | None,
+    skipped: Sequence[tuple[str, str, str]] = (),
 ) -> tuple[Path | None, list[str], list[Path], list[_FigureOut]]:
     """Write every report file into ``staging``; (pdf, warnings, table paths, figures)."""
     warnings: list[str] = []
@@ -555,7 +559,7 @@ def _stage_report(
     )
     write_index_html(
         staging / "index.html",
-        render_index_html(tables, figures_out, prov, opts, comparisons),
+        render_index_html(tables, figures_out, prov, opts, comparisons, skipped),
     )
     pdf: Path | None = None
     if opts.build_pdf:
@@ -578,6 +582,7 @@ def write_report(
     options: ReportOptions | None = None,
     comparisons_df: pd.DataFrame | None = None,
     before_swap: Callable[[], None] | None = None,
+    skipped: Sequence[tuple[str, str, str]] = (),
 ) -> ReportPaths:
     """Write the whole report folder atomically; return where everything is.
 
@@ -589,6 +594,7 @@ def write_report(
     own section in report.tex and a table in index.html (nothing when it has no e_lon/e_pos rows).
     ``before_swap``: called once everything is staged, just before the swap; when it raises,
     the previous report stays (the CLI writes the expected-metrics file there).
+    ``skipped``: (run, output, reason) of the outputs the inputs did not allow (index.html).
     """
     opts = options or ReportOptions()
     target = Path(out_dir).absolute()
@@ -615,6 +621,7 @@ def write_report(
                 metrics_json_extra,
                 opts,
                 comparisons,
+                skipped,
             )
             if before_swap is not None:
                 before_swap()

@@ -5,6 +5,15 @@ processes. ``build_report`` groups the results by case, picks the representative
 (the run whose mean position error is closest to the case median, ties to the lowest run index),
 makes the figure series of those runs only (from the cache) and writes the report atomically.
 Both record their stages' wall times (``LogAnalysis.timings``, ``ReportBuild.timings``).
+
+Each output asks only for the tables it uses: the tracking metrics and their figures need pose
+and the controller's reference; the replay-based outputs (residuals, windows detected from the
+disturbance wrench, the replay figures) need what the controllers read (``REPLAY_TABLES``:
+state, imu, esc, setpoint) and a controller table. A run lacking the latter gets its metrics,
+and every output it could not give is a ``SkippedOutput`` (run, output, reason), listed on the
+console, in metrics.json (``skipped_outputs``) and in index.html. A run is refused only when
+its metrics cannot be computed (no pose, no reference); ``required`` (``--strict``) restores
+the all-or-nothing ingest.
 """
 
 from __future__ import annotations
@@ -14,18 +23,20 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import pandas as pd
 
 import fahex_analysis
-from fahex_analysis.errors import ConfigError, FahexError
+from fahex_analysis.errors import ConfigError, FahexError, MissingSignalError
 from fahex_analysis.flightlog import FlightLog, RunId
 from fahex_analysis.ingest.load import group_by_run, load_flightlog
+from fahex_analysis.ingest.topics import TopicMap
 from fahex_analysis.metrics import CampaignMetrics, RunMetrics, error_signals, run_metrics
-from fahex_analysis.metrics.signals import ErrorSignals
+from fahex_analysis.metrics.signals import ErrorSignals, log_label
 from fahex_analysis.metrics.windows import Window as MetricWindow
 from fahex_analysis.replay import detect_windows, disturbance_wrench, replay, residual_report
+from fahex_analysis.replay.inputs import REPLAY_TABLES
 from fahex_analysis.report.definitions import REPRESENTATIVE_RUN_RULE
 from fahex_analysis.report.figures import (
     Case,
@@ -37,6 +48,53 @@ from fahex_analysis.report.figures import (
     run_series_from_flightlog,
 )
 from fahex_analysis.report.outputs import ExtraFigure, ReportOptions, ReportPaths, write_report
+
+
+class SkippedOutput(NamedTuple):
+    """An output of the report a run's log cannot give (its inputs are absent), and why."""
+
+    run: str  # run stem
+    output: str  # e.g. "residuals", "figure replay_residual"
+    reason: str  # one line: which tables are missing
+
+    def record(self) -> dict[str, str]:
+        """The metrics.json entry."""
+        return self._asdict()
+
+
+# What the tracking metrics (and their figures) read: the pose and the controller's reference.
+METRIC_TABLES = ("pose", "controller")
+
+
+class NotAnalysableError(MissingSignalError):
+    """A log lacks what the tracking metrics need: one line naming it and what the log has."""
+
+    def __init__(self, path: str, missing: Sequence[str], present: Sequence[str], run: bool):
+        super().__init__(path, missing[0], present)
+        listing = ", ".join(sorted(present)) or "none"
+        plural = "s" if len(missing) > 1 else ""
+        unnamed = "" if run else "; nor a run identity (exp<N>_<controller>_<condition>_run<NN>)"
+        self.args = (
+            f"{path}: no {', '.join(missing)} table{plural}: no tracking metrics (they need "
+            f"pose and the controller's reference){unnamed}; tables present: {listing}",
+        )
+
+
+def replay_blocker(log: FlightLog) -> str | None:
+    """Why ``log`` cannot be replayed (a missing input table, no controller table), or None.
+
+    Looks at the table names first: a cached log reads the controller table only when the
+    replay's inputs are all there.
+    """
+    missing = [name for name in REPLAY_TABLES if name not in log.tables]
+    if missing:
+        return (
+            f"no {', '.join(missing)} table{'s' if len(missing) > 1 else ''} in the log "
+            f"(replay reads {', '.join(REPLAY_TABLES)})"
+        )
+    if not len(log.controller):
+        return "no controller table in the log (replay recomputes the logged controller ticks)"
+    return None
 
 
 @dataclass(frozen=True)
@@ -53,6 +111,7 @@ class LogAnalysis:
     residual: dict[str, object] | None = None  # replay of the flown controller vs the log
     detected: tuple[tuple[str, float, float], ...] = ()  # windows found by replay, not events
     timings: dict[str, float] = field(default_factory=dict)  # stage → wall seconds
+    skipped: tuple[SkippedOutput, ...] = ()  # outputs this run's log cannot give
 
 
 @dataclass
@@ -65,6 +124,7 @@ class ReportBuild:
     log_hashes: dict[str, str]
     warnings: list[str] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)  # report stage → wall seconds
+    skipped: list[SkippedOutput] = field(default_factory=list)  # every run's and the figures'
 
 
 def _shading(windows: Sequence[MetricWindow]) -> tuple[Window, ...]:
@@ -92,9 +152,14 @@ def analyse_flightlog(
 
     Load (exp2) and gust (exp3) windows come from the log's events; without them, from the
     disturbance wrench that the replay estimates (``replay.detect_windows``). The replay runs
-    only when needed: for ``residuals`` or for such a detection. ``series=False`` leaves the
-    figure series to ``build_report``, which makes them for the drawn runs only.
+    only when needed: for ``residuals`` or for such a detection; a log that cannot be replayed
+    (``replay_blocker``) gets its metrics and names those outputs in ``LogAnalysis.skipped``.
+    ``series=False`` leaves the figure series to ``build_report``, which makes them for the
+    drawn runs only.
     """
+    missing = [name for name in METRIC_TABLES if name not in log.tables]
+    if missing:  # before the identity: a foreign log learns what it lacks, not only its name
+        raise NotAnalysableError(log_label(log), missing, list(log.tables), log.run is not None)
     if log.run is None:
         sources = ", ".join(log_hashes) or "?"
         raise ConfigError(
@@ -110,9 +175,16 @@ def analyse_flightlog(
         run.experiment == "exp3" and not _has_events(log, ("gust_on", "gust_off"))
     )
     timings: dict[str, float] = {}
+    skipped: list[SkippedOutput] = []
     start = time.perf_counter()
+    wanted = ["residuals"] if residuals else []
+    if detect:
+        wanted.append(f"{'load' if run.experiment == 'exp2' else 'gust'} windows from replay")
     # The condition first: a cached log then reads the wide controller table only if replayed.
-    if (residuals or detect) and len(log.controller):
+    blocker = replay_blocker(log) if wanted else None
+    if blocker is not None:
+        skipped.extend(SkippedOutput(run.stem, output, blocker) for output in wanted)
+    elif wanted:
         flown = replay(log, controller=run.controller)
         if residuals:
             residual = residual_report(flown, run.controller).summary()
@@ -142,6 +214,7 @@ def analyse_flightlog(
         residual,
         tuple(detected),
         timings,
+        tuple(skipped),
     )
 
 
@@ -157,14 +230,25 @@ def analyse_log(
     cache_dir: Path | None = None,
     use_cache: bool = True,
     residuals: bool = False,
+    *,
+    topic_map: TopicMap | None = None,
+    required: Sequence[str] = (),
 ) -> LogAnalysis:
-    """Ingest one run's files (cached) and analyse it.
+    """Ingest one run's files (cached; or a saved FlightLog folder) and analyse it.
 
-    With the cache, the figure series are left to ``build_report`` (only a few runs are drawn,
-    and it reads them back from the cache); without, they are made here from the log in hand.
+    ``required``: tables whose absence refuses the run (``--strict``: ``REQUIRED_TABLES``);
+    by default the run gives what its tables allow. With the cache, the figure series are left
+    to ``build_report`` (only a few runs are drawn, and it reads them back from the cache);
+    without, they are made here from the log in hand.
     """
     start = time.perf_counter()
-    log = load_flightlog(list(paths), cache_dir=cache_dir, use_cache=use_cache)
+    log = load_flightlog(
+        list(paths),
+        topic_map=topic_map,
+        cache_dir=cache_dir,
+        use_cache=use_cache,
+        required=required,
+    )
     read_s = time.perf_counter() - start
     hashes = {Path(str(s["path"])).name: str(s["sha256"]) for s in log.provenance.sources}
     analysis = analyse_flightlog(log, hashes, paths, residuals=residuals, series=not use_cache)
@@ -182,18 +266,34 @@ class LogFailure:
     message: str
 
 
-def _analyse_star(
-    args: tuple[tuple[Path, ...], Path | None, bool, bool],
-) -> LogAnalysis | LogFailure:
+class _Work(NamedTuple):
+    """One run's work item for a worker process (picklable)."""
+
+    paths: tuple[Path, ...]
+    cache_dir: Path | None
+    use_cache: bool
+    residuals: bool
+    topic_map: TopicMap | None
+    required: tuple[str, ...]
+
+
+def _analyse_star(work: _Work) -> LogAnalysis | LogFailure:
     # A user's bad log is reported and skipped, not a crash of the whole report; bugs (any
     # other exception) still propagate with their traceback.
     try:
-        return analyse_log(*args)
+        return analyse_log(
+            work.paths,
+            work.cache_dir,
+            work.use_cache,
+            work.residuals,
+            topic_map=work.topic_map,
+            required=work.required,
+        )
     except FahexError as exc:
         message = str(exc)
-        if not any(p.name in message for p in args[0]):  # a stage's error names no file
-            message = f"{', '.join(str(p) for p in args[0])}: {message}"
-        return LogFailure(args[0], message)
+        if not any(p.name in message for p in work.paths):  # a stage's error names no file
+            message = f"{', '.join(str(p) for p in work.paths)}: {message}"
+        return LogFailure(work.paths, message)
 
 
 def analyse_logs(
@@ -204,17 +304,21 @@ def analyse_logs(
     use_cache: bool = True,
     residuals: bool = False,
     on_done: Callable[[LogAnalysis | LogFailure], None] | None = None,
+    topic_map: TopicMap | None = None,
+    required: Sequence[str] = (),
 ) -> tuple[list[LogAnalysis], list[LogFailure]]:
     """Analyse every run of ``paths`` (grouped by folder and stem), in parallel when ``jobs`` > 1.
 
-    Returns the analyses and the runs that failed (FahexError: broken log, missing signal, empty
+    ``paths`` may hold log files, ROS 2 bag folders and saved FlightLog folders. Returns the
+    analyses and the runs that failed (FahexError: broken log, no pose or reference, empty
     window), so one bad file does not cost the report of the others. Same-named runs from
-    different folders are distinct flights: see ``_distinct_runs``.
+    different folders are distinct flights: see ``_distinct_runs``. ``required``: see
+    ``analyse_log``.
     """
     groups = [tuple(g) for g in group_by_run(paths).values()]
     if not groups:
         raise ConfigError("no logs given")
-    work = [(g, cache_dir, use_cache, residuals) for g in groups]
+    work = [_Work(g, cache_dir, use_cache, residuals, topic_map, tuple(required)) for g in groups]
     results: list[LogAnalysis] = []
     failures: list[LogFailure] = []
 
@@ -315,11 +419,15 @@ def build_report(
     cache_dir: Path | None = None,
     use_cache: bool = True,
     before_swap: Callable[[], None] | None = None,
+    topic_map: TopicMap | None = None,
+    failures: Sequence[LogFailure] = (),
 ) -> ReportBuild:
     """Campaign statistics of ``analyses`` and, when ``out_dir`` is given, the report folder.
 
     ``before_swap``: passed to ``write_report`` (runs when the report is staged, before it
-    replaces the previous one; when it raises, the previous report stays).
+    replaces the previous one; when it raises, the previous report stays). ``failures``: the
+    runs that could not be analysed, listed in index.html beside the skipped outputs.
+    ``ReportBuild.skipped`` lists every output not made (each run's, then the figures').
     """
     runs = sorted(analyses, key=lambda a: a.run)
     campaign = CampaignMetrics.from_runs([a.metrics for a in runs])
@@ -328,8 +436,9 @@ def build_report(
     for a in runs:
         log_hashes.update(a.log_hashes)
     warnings = [f"{a.run.stem}: {w}" for a in runs for w in a.warnings]
+    skipped = [s for a in runs for s in a.skipped]
     if out_dir is None:
-        return ReportBuild(None, metrics_df, campaign, log_hashes, warnings)
+        return ReportBuild(None, metrics_df, campaign, log_hashes, warnings, skipped=skipped)
 
     by_case: dict[Case, list[LogAnalysis]] = {}
     for a in runs:
@@ -341,7 +450,8 @@ def build_report(
     timings: dict[str, float] = {}
     start = time.perf_counter()
     series = {
-        case: _drawn_series(rep, cache_dir, use_cache) for case, rep in representatives.items()
+        case: _drawn_series(rep, cache_dir, use_cache, topic_map)
+        for case, rep in representatives.items()
     }
     timings["series"] = time.perf_counter() - start
     windows = {case: rep.windows for case, rep in representatives.items()}
@@ -353,7 +463,9 @@ def build_report(
     }
     comparisons = campaign.compare()
     start = time.perf_counter()
-    extra = _replay_figures(representatives, cache_dir, use_cache, warnings)
+    extra = _replay_figures(
+        representatives, cache_dir, use_cache, warnings, skipped=skipped, topic_map=topic_map
+    )
     timings["replay_figures"] = time.perf_counter() - start
     start = time.perf_counter()
     paths = write_report(
@@ -371,24 +483,41 @@ def build_report(
                 for a in runs
                 if a.residual is not None or a.detected
             },
+            # What the inputs did not allow: one entry per output not made, with the reason.
+            "skipped_outputs": [s.record() for s in skipped],
         },
         options=options,
         comparisons_df=comparisons,
         before_swap=before_swap,
+        skipped=[
+            *((s.run, s.output, s.reason) for s in skipped),
+            *((", ".join(str(p) for p in f.paths), "whole run", f.message) for f in failures),
+        ],
     )
     timings["write"] = time.perf_counter() - start  # figures, tables, LaTeX, HTML
     warnings.extend(paths.warnings)
-    return ReportBuild(paths, metrics_df, campaign, log_hashes, warnings, timings)
+    return ReportBuild(paths, metrics_df, campaign, log_hashes, warnings, timings, skipped)
 
 
-def _drawn_series(rep: LogAnalysis, cache_dir: Path | None, use_cache: bool) -> RunSeries:
+def _drawn_series(
+    rep: LogAnalysis, cache_dir: Path | None, use_cache: bool, topic_map: TopicMap | None = None
+) -> RunSeries:
     """The figure series of a drawn run: made in the analysis, or now from its (cached) log."""
     if rep.series is not None:
         return rep.series
     if not rep.paths:
         raise ValueError(f"{rep.run.stem}: an analysis without series needs its log paths")
-    log = load_flightlog(list(rep.paths), cache_dir=cache_dir, use_cache=use_cache)
+    log = _reload(rep, cache_dir, use_cache, topic_map)
     return _series(log, rep.metrics)
+
+
+def _reload(
+    rep: LogAnalysis, cache_dir: Path | None, use_cache: bool, topic_map: TopicMap | None
+) -> FlightLog:
+    """A drawn run's log again, from the cache (or its saved folder); no table required."""
+    return load_flightlog(
+        list(rep.paths), topic_map=topic_map, cache_dir=cache_dir, use_cache=use_cache, required=()
+    )
 
 
 def _replay_figures(
@@ -396,22 +525,34 @@ def _replay_figures(
     cache_dir: Path | None,
     use_cache: bool,
     warnings: list[str] | None = None,
+    *,
+    skipped: list[SkippedOutput] | None = None,
+    topic_map: TopicMap | None = None,
 ) -> dict[str, ExtraFigure]:
     """The replay residual of one representative run and exp2's disturbance wrench.
 
     The per-run work keeps only summaries; the two plotted runs are replayed again here from
     the (cached) ingest, which is cheaper than shipping every run's commands between processes.
     A figure its run's data cannot give (a FahexError: no hover baseline, say) is left out with
-    a line naming the run in ``warnings``; the rest of the report does not depend on it.
+    a line naming the run in ``warnings``; the rest of the report does not depend on it. A run
+    that cannot be replayed at all (``replay_blocker``) leaves its figure out with a
+    ``SkippedOutput`` in ``skipped``.
     """
     figures: dict[str, ExtraFigure] = {}
     cases = sorted(c for c, rep in representatives.items() if rep.paths)
     if not cases:
         return figures
+
+    def blocked(run: RunId, log: FlightLog, figure: str) -> bool:
+        reason = replay_blocker(log)
+        if reason is not None and skipped is not None:
+            skipped.append(SkippedOutput(run.stem, f"figure {figure}", reason))
+        return reason is not None
+
     first = representatives[cases[0]]
-    log = load_flightlog(list(first.paths), cache_dir=cache_dir, use_cache=use_cache)
+    log = _reload(first, cache_dir, use_cache, topic_map)
     result = None
-    if len(log.controller):
+    if not blocked(first.run, log, "replay_residual"):
         try:
             result = replay(log, controller=first.run.controller)
         except FahexError as exc:
@@ -429,8 +570,8 @@ def _replay_figures(
     if exp2:
         case = ("exp2", "indi", "nominal") if ("exp2", "indi", "nominal") in exp2 else exp2[0]
         rep = representatives[case]
-        log = load_flightlog(list(rep.paths), cache_dir=cache_dir, use_cache=use_cache)
-        if len(log.controller):
+        log = _reload(rep, cache_dir, use_cache, topic_map)
+        if not blocked(rep.run, log, "disturbance_exp2"):
             try:
                 flown = replay(log, controller=rep.run.controller)
                 wrench = disturbance_wrench(flown, calibrate=True)

@@ -63,7 +63,7 @@ def test_ingest_writes_tables_and_summary(
 @pytest.mark.parametrize(
     ("content", "problem"),
     [
-        (b"", "file is empty"),
+        (b"", "empty file"),
         (bytes(range(7, 250)) * 3, "not a recognised flight log"),
         (b"just some notes\n", "not a recognised flight log"),
     ],
@@ -84,12 +84,14 @@ def test_missing_required_and_debug_traceback(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     log = _tlog(tmp_path / "flight.tlog")
-    assert main([str(log), "--out", str(tmp_path / "o"), "--no-cache"]) == 2
+    # Missing tables refuse a run only with --strict (the default writes what the log has).
+    assert main([str(log), "--out", str(tmp_path / "o"), "--no-cache", "--strict"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [
         f"fahex-ingest: {log}: required signal 'esc' not found; topics present: imu, pose"
     ]
-    assert main([str(log), "--out", str(tmp_path / "o"), "--no-cache", "--debug"]) == 2
+    args = [str(log), "--out", str(tmp_path / "o"), "--no-cache", "--strict", "--debug"]
+    assert main(args) == 2
     assert "Traceback" in capsys.readouterr().err
 
 

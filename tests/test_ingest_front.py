@@ -96,7 +96,7 @@ def test_detect_tlog_and_ros2_folder(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("content", "problem"),
     [
-        (b"", "file is empty"),
+        (b"", "empty file"),
         (bytes(range(256)) * 4, "not a recognised"),
         (b"time,x,y\n0,1,2\n", "not a recognised"),
     ],

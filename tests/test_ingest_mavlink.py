@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from fahex_analysis.errors import LogFormatError
 from fahex_analysis.flightlog import Provenance
-from fahex_analysis.ingest.frames import (
+from fahex_analysis.frames import (
     enu_from_ned,
     flu_from_frd,
     q_enu_flu_from_ned_frd,

@@ -77,9 +77,11 @@ def test_cached_run_metrics_read_pose_setpoint_events_and_reference_columns(
     logs: list[Path], tmp_path: Path
 ) -> None:
     eager = load_flightlog(logs[0], cache_dir=tmp_path)  # ingests and writes the cache
-    assert not isinstance(eager.tables, LazyTables)
+    # A fresh ingest holds its tables in memory (as Columns, DataFrames built on first use) ...
+    assert isinstance(eager.tables, LazyTables) and eager.tables.columnar("pose") is not None
     cached = load_flightlog(logs[0], cache_dir=tmp_path)
-    assert isinstance(cached.tables, LazyTables)
+    # ... a cached run reads each from its Parquet file when asked.
+    assert isinstance(cached.tables, LazyTables) and cached.tables.columnar("pose") is None
     assert len(cached.tables) >= 8  # every table is known, none read yet
     assert cached.tables.read_count == 0
 

@@ -65,15 +65,15 @@ def test_parser_and_help_import_nothing_heavy(cmd: str) -> None:
 def test_probe_sees_a_heavy_import() -> None:
     # The check itself can fail: a module that imports pandas at the top is reported.
     code = (
-        "import json, sys\nimport fahex_analysis.ingest.timeline\n"
+        "import json, sys\nimport fahex_analysis.ingest.mavlink_reader\n"
         "print(json.dumps(sorted(sys.modules)))"
     )
     assert "pandas" in _heavy_in(_imported_by(code))
 
 
 def test_mcap_ingest_imports_no_signal_processing_plotting_or_bag_readers(tmp_path: Path) -> None:
-    """The MCAP → Parquet path of fahex-ingest leaves scipy, numba, matplotlib, jinja2, the
-    MAVLink/ULog readers and rosbags' bag reader stack unimported."""
+    """The MCAP → Parquet path of fahex-ingest leaves pandas, scipy, numba, matplotlib, jinja2,
+    the MAVLink/ULog readers and rosbags' bag reader stack unimported."""
     from fahex_analysis.flightlog import RunId
     from fahex_analysis.logformat.mcap_writer import write_run_mcap
     from fahex_analysis.logformat.samples import random_run_tables
@@ -95,6 +95,7 @@ def test_mcap_ingest_imports_no_signal_processing_plotting_or_bag_readers(tmp_pa
     modules = _imported_by(code)
     assert (out / log.stem / "pose.parquet").is_file()
     not_needed = (
+        "pandas",  # tables are numpy Columns from reader to Parquet (fahex_analysis/columns.py)
         "scipy",  # the MCAP path rotates with fahex_analysis.quaternion (test_ingest_speed.py)
         "numba",
         "matplotlib",

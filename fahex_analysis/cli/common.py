@@ -1,5 +1,9 @@
 """What every fahex command shares: one-line errors with exit code 2, --debug tracebacks.
 
+An exception that is not a FahexError is a bug of the project, not a problem of the input: it is
+shown as one distinct ``internal error`` line (exit code 3) asking for a report, and with
+``--debug`` it propagates with its traceback.
+
 Text that quotes a log (topic names, metadata, file names, reader messages) goes through
 ``printable`` before it reaches the terminal, so a log cannot move the cursor, retitle the
 terminal or start a new line; outputs named after a log go through ``output_path``.
@@ -17,6 +21,7 @@ from pathlib import Path
 from fahex_analysis.errors import ConfigError, FahexError
 
 EXIT_USER_ERROR = 2
+EXIT_INTERNAL_ERROR = 3
 # Bidirectional overrides and isolates reorder what follows them on screen ("Trojan source").
 _BIDI = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
 # Leaves room for the ``.<name>.tmp-<pid>-<random>`` staging names beside an output (NAME_MAX 255).
@@ -58,13 +63,27 @@ def output_path(root: Path, name: str) -> Path:
     return target
 
 
+def internal_error(prog: str, exc: BaseException) -> str:
+    """The one line shown for an unexpected exception (a bug), instead of its traceback."""
+    text = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+    what = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return (
+        f"{prog}: internal error ({printable(what)}); please report it; "
+        "rerun with --debug for the traceback"
+    )
+
+
 def run_command(
     prog: str,
     parser: argparse.ArgumentParser,
     body: Callable[[argparse.Namespace], int],
     argv: Sequence[str] | None,
 ) -> int:
-    """Parse ``argv`` and run ``body``; user errors become ``prog: message`` and exit code 2."""
+    """Parse ``argv`` and run ``body``; user errors become ``prog: message`` and exit code 2.
+
+    Any other exception is a bug: one ``internal error`` line and exit code 3, or with
+    ``--debug`` the exception itself, traceback and all.
+    """
     args = parser.parse_args(argv)
     try:
         return body(args)
@@ -76,3 +95,8 @@ def run_command(
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug, not bad input: said so, traceback with --debug
+        if getattr(args, "debug", False):
+            raise
+        print(internal_error(prog, exc), file=sys.stderr)
+        return EXIT_INTERNAL_ERROR

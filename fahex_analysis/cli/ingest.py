@@ -6,9 +6,11 @@ folders are other runs. Each run is written to ``DIR/<run-stem>/<table>.parquet`
 ``provenance.json``, where the stem is the run identity (``fahex_run`` metadata, file name or
 manifest; see ``docs/logs.md``) or, without one, the file's stem; a folder name that would leave
 ``DIR`` is refused. Two logs of one call that would write the same folder are refused, naming both;
-neither is written. By default a run must have every table replay needs (pose, imu, esc, state,
-setpoint); ``--allow-missing`` accepts foreign logs that lack some and lists what is missing in the
-summary instead.
+neither is written. Every table the log gives is written; the ones replay reads (pose, imu, esc,
+state, setpoint) that it lacks are named in the summary (``missing: …``) and in provenance.json
+(``missing_tables``), and the run still succeeds. A run fails (exit 2) only when nothing readable
+was found: no table at all. ``--strict`` refuses a run lacking any of those five tables (the old
+default); ``--allow-missing`` is accepted and changes nothing (it is the default now).
 """
 
 from __future__ import annotations
@@ -24,14 +26,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple, TextIO
 
 from fahex_analysis.atomic import check_output_dir, swap_in, writing
-from fahex_analysis.cli.common import output_path, printable
+from fahex_analysis.cli.common import (
+    EXIT_INTERNAL_ERROR,
+    internal_error,
+    output_path,
+    printable,
+)
 from fahex_analysis.cli.validate import (
     check_config_file,
     check_inputs,
     check_jobs,
     usable_cache_dir,
 )
-from fahex_analysis.errors import FahexError
+from fahex_analysis.errors import FahexError, LogFormatError
 from fahex_analysis.flightlog import REQUIRED_TABLES, FlightLog
 from fahex_analysis.identity import log_stem
 from fahex_analysis.progress import Progress
@@ -53,7 +60,7 @@ class RunJob(NamedTuple):
     topic_map: Path | None
     cache_dir: Path | None
     use_cache: bool
-    allow_missing: bool
+    strict: bool  # refuse a run lacking any of REQUIRED_TABLES
     owner_pid: int = 0  # the fahex-ingest process, named in staging folders (0: this process)
 
 
@@ -89,11 +96,12 @@ def summarize(flightlog: FlightLog, stem: str) -> str:
         topics = ", ".join(f"{k} {v}" for k, v in sorted(prov.message_counts.items()))
         lines.append(f"  topics: {topics}")
     for name in sorted(flightlog.tables):
-        frame = flightlog.tables[name]
-        t = frame["t"].to_numpy(np.float64)
-        if name == "esc" and "rotor" in frame.columns:
-            rotors = sorted(int(r) for r in frame["rotor"].unique())
-            first = frame[frame["rotor"] == rotors[0]]["t"].to_numpy(np.float64) if rotors else t
+        frame = flightlog.columns(name)  # numpy columns: no DataFrame for a summary
+        t = np.asarray(frame["t"], np.float64)
+        if name == "esc" and "rotor" in frame:
+            rotor = np.asarray(frame["rotor"], np.float64)
+            rotors = sorted(int(r) for r in np.unique(rotor[np.isfinite(rotor)]))
+            first = t[rotor == rotors[0]] if rotors else t
             rate, extra = _rate_hz(first), f", rotors {rotors[0]}..{rotors[-1]}" if rotors else ""
         else:
             rate, extra = _rate_hz(t), ""
@@ -104,7 +112,9 @@ def summarize(flightlog: FlightLog, stem: str) -> str:
         )
     missing = [t for t in REQUIRED_TABLES if t not in flightlog.tables]
     if missing:
-        lines.append(f"  missing: {', '.join(missing)}")
+        lines.append(
+            f"  missing: {', '.join(missing)} (not in the log; the tables above are written)"
+        )
     for key, rec in sorted(prov.clock_offsets.items()):
         if "latency_s" in rec:
             lines.append(
@@ -135,8 +145,10 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
             topic_map=load_topic_map(job.topic_map),
             cache_dir=job.cache_dir,
             use_cache=job.use_cache,
-            required=() if job.allow_missing else REQUIRED_TABLES,
+            required=REQUIRED_TABLES if job.strict else (),
         )
+        if not len(flightlog.tables):
+            raise NothingReadableError(job.paths, flightlog.provenance.message_counts)
         stem = flightlog.run.stem if flightlog.run is not None else log_stem(job.paths[0])
         target = output_path(job.out, stem)
         # Staged beside the target under the name atomic.clean_stale knows; moved in by ``main``
@@ -155,6 +167,19 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
             text = f"{job.paths[0]}: {text}"
         return RunResult(job.stem, None, text)
     return RunResult(job.stem, summarize(flightlog, stem), None, target, staged, job.paths)
+
+
+class NothingReadableError(LogFormatError):
+    """No table at all could be built from a run's files (the one case ingest fails on data)."""
+
+    def __init__(self, paths: Sequence[Path], counts: dict[str, int]) -> None:
+        topics = ", ".join(sorted(counts)[:8]) + (" …" if len(counts) > 8 else "")
+        super().__init__(
+            paths[0],
+            "no table could be built: none of its signals is one ingest reads "
+            f"(topics/messages present: {topics or 'none'}); a --topic-map naming its topics "
+            "may help (docs/logs.md#topics)",
+        )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -191,9 +216,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--jobs", type=int, default=1, metavar="N", help="ingest N runs in parallel (processes)"
     )
     parser.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse (exit 2) a run lacking any table replay reads: pose, imu, esc, state, "
+        "setpoint (default: write what the log has and name what it lacks)",
+    )
+    parser.add_argument(
         "--allow-missing",
         action="store_true",
-        help="accept logs lacking required tables (foreign logs); report them",
+        help="no longer needed (the default); accepted so that old scripts keep working",
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser
@@ -291,7 +322,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.topic_map,
             args.cache_dir,
             not args.no_cache,
-            args.allow_missing,
+            args.strict,
             os.getpid(),
         )
         for stem, paths in group_by_run(args.logs).items()
@@ -309,6 +340,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         print(f"{PROG}: {printable(str(exc))}", file=sys.stderr)
         return 2
+    except Exception as exc:  # a bug, not bad input: said so, traceback with --debug
+        if args.debug:
+            raise
+        print(internal_error(PROG, exc), file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
     finally:
         _remove_staging(args.out, os.getpid())
     failed = False

@@ -10,6 +10,12 @@ a flag column, so that reading either gives one row per tick. summary.json's ``w
 names both files, the calibration scale and which one ``detected_windows`` used (the calibrated
 one when it exists). ``--mcap`` writes the recomputed controller signals as MCAP on
 ``/replay/<controller>/controller`` (with ``both``: one file per controller, ``OUT-geo.mcap``…).
+
+LOG is a log file, a ROS 2 bag folder, or a saved FlightLog folder (``fahex-ingest --out DIR``
+writes ``DIR/<run>/``): the same run gives the same outputs either way. The replay reads the
+tables the controllers read (state, imu, esc, setpoint; the controller table when logged); a log
+lacking any of them is refused with one line naming them all. ``--topic-map FILE`` renames
+topics as for fahex-ingest (it does not apply to a saved folder, whose tables are built already).
 """
 
 from __future__ import annotations
@@ -24,9 +30,9 @@ from typing import TYPE_CHECKING
 
 from fahex_analysis.atomic import check_output_dir, check_output_file, writing
 from fahex_analysis.cli.common import output_path, printable, run_command
-from fahex_analysis.cli.validate import check_finite, check_input
+from fahex_analysis.cli.validate import check_config_file, check_finite, check_input
 from fahex_analysis.errors import ConfigError
-from fahex_analysis.flightlog import CONTROLLER_COLUMNS, REQUIRED_TABLES, FlightLog
+from fahex_analysis.flightlog import CONTROLLER_COLUMNS, FlightLog
 
 if TYPE_CHECKING:  # the stages load in _body (scipy, numba, pandas), not for --help
     import pandas as pd
@@ -121,6 +127,8 @@ RATE_RANGE_HZ = (1.0, 2000.0)
 def _validate(args: argparse.Namespace) -> None:
     """Check the options and files before the log is read."""
     check_input(args.log)
+    if args.topic_map is not None:
+        check_config_file(args.topic_map, "--topic-map")
     if args.rate is not None:
         low, high = RATE_RANGE_HZ
         check_finite("--rate", args.rate, low=low, high=high, unit="Hz")
@@ -138,6 +146,7 @@ def _body(args: argparse.Namespace) -> int:
     import numpy as np
 
     from fahex_analysis.ingest.load import load_flightlog
+    from fahex_analysis.ingest.topics import load_topic_map
     from fahex_analysis.replay.disturbance import (
         detect_windows,
         disturbance_wrench,
@@ -146,8 +155,9 @@ def _body(args: argparse.Namespace) -> int:
     from fahex_analysis.replay.engine import replay
     from fahex_analysis.replay.residuals import residual_report
 
-    # Foreign logs lack tables replay cannot do without: replay names them all in one line.
-    log = load_flightlog(args.log, required=() if args.allow_missing else REQUIRED_TABLES)
+    # Only what the controllers read is required, and replay checks it itself, naming every
+    # missing table in one line (a log without pose replays; ingest would have refused it).
+    log = load_flightlog(args.log, topic_map=load_topic_map(args.topic_map), required=())
     result = replay(
         log,
         args.controller,
@@ -247,7 +257,18 @@ def _body(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of fahex-replay."""
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("log", type=Path, help="log file (MCAP, ROS bag, tlog, …) of one run")
+    parser.add_argument(
+        "log",
+        type=Path,
+        help="log of one run: a file (MCAP, ROS bag, tlog, …), a ROS 2 bag folder, or a saved "
+        "FlightLog folder (fahex-ingest's DIR/<run>)",
+    )
+    parser.add_argument(
+        "--topic-map",
+        type=Path,
+        metavar="FILE",
+        help="TOML file with a [topics] table renaming the default topics (as fahex-ingest)",
+    )
     parser.add_argument(
         "--controller",
         choices=("geo", "indi", "both"),
@@ -282,7 +303,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--plot", action="store_true", help="write residual.png")
     parser.add_argument(
-        "--allow-missing", action="store_true", help="ingest foreign logs lacking tables"
+        "--allow-missing",
+        action="store_true",
+        help="no longer needed (only the tables replay reads are required); accepted for old "
+        "scripts",
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser

@@ -6,9 +6,18 @@ Examples::
     fahex-report logs --out reports/all --jobs 2          # every log below logs/ (a campaign)
     fahex-report logs --write-expected data/expected/ci.json --no-report
     fahex-report logs --check data/expected/ci.json       # exit 1 and a diff table on drift
+    fahex-ingest logs --out tables && fahex-report tables # saved FlightLog folders: same numbers
 
-A run that cannot be analysed (broken log, missing signal, empty window) is skipped with a
-one-line message and listed in metrics.json; ``--strict`` makes that fatal.
+A log is a file, a ROS 2 bag folder or a saved FlightLog folder (fahex-ingest's DIR/<run>, with
+provenance.json); a folder of saved runs is searched like a folder of logs. Each output asks
+only for the tables it uses: the tracking metrics need pose and the controller's reference; the
+replay-based outputs (--residuals, windows detected by replay, the replay figures) also need
+state, imu, esc and setpoint. A log lacking those gets its metrics, and each output it cannot
+give is named with the reason (console, metrics.json "skipped_outputs", index.html "Not
+computed"). A run that cannot be analysed at all (broken log, no pose or reference, empty
+window) is skipped with a one-line message and listed in metrics.json. ``--strict`` is the old
+all-or-nothing behaviour (CI): every run must have pose, imu, esc, state and setpoint, and any
+run that fails exits 2.
 
 The files of one run sit in one folder and share a stem (``run01.mcap`` + ``run01.tlog``).
 Same-named logs in different folders are different flights, never merged: ``fahex-report monday
@@ -25,13 +34,14 @@ schema, a duplicate key or a value of the wrong type is refused. Two runs on one
 second is refused (lock file .<out>.lock beside it).
 
 Exit codes: 0 success, 1 the check found numbers outside tolerance, 2 bad input or options
-(or every run failed, or any with --strict).
+(or every run failed, or any with --strict), 3 an internal error (a bug; --debug: traceback).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -42,6 +52,7 @@ import fahex_analysis
 from fahex_analysis.atomic import check_output_file, output_lock, writing
 from fahex_analysis.cli.common import printable, run_command
 from fahex_analysis.cli.validate import (
+    check_config_file,
     check_finite,
     check_input,
     check_inputs,
@@ -53,7 +64,7 @@ from fahex_analysis.flightlog import LOG_SUFFIXES
 from fahex_analysis.progress import Progress
 
 if TYPE_CHECKING:  # the stages (pandas, scipy.stats, matplotlib) load when used, not for --help
-    from fahex_analysis.report.pipeline import LogAnalysis, LogFailure
+    from fahex_analysis.report.pipeline import LogAnalysis, LogFailure, SkippedOutput
 
 PROG = "fahex-report"
 
@@ -77,6 +88,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="report folder (default ./fahex-report)",
     )
     add("--jobs", type=int, default=1, help="worker processes for the per-log work (default 1)")
+    add(
+        "--topic-map",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="TOML file with a [topics] table renaming the default topics (as fahex-ingest; "
+        "not applied to saved FlightLog folders)",
+    )
     add("--no-cache", action="store_true", help="re-ingest every log, ignore the Parquet cache")
     add(
         "--cache-dir",
@@ -111,22 +130,50 @@ def build_parser() -> argparse.ArgumentParser:
     add(
         "--strict",
         action="store_true",
-        help="fail (exit 2) when any run cannot be analysed, instead of skipping it with a message",
+        help="all or nothing (CI): every run must have pose, imu, esc, state and setpoint, and "
+        "exit 2 when any run cannot be analysed, instead of skipping it with a message",
     )
     add("--quiet", action="store_true", help="no progress bar")
     add("--debug", action="store_true", help="show tracebacks of errors")
     return parser
 
 
+def _is_run_folder(path: Path) -> bool:
+    """A folder that is one log: a ROS 2 bag (metadata.yaml) or a saved FlightLog."""
+    from fahex_analysis.ingest.load import is_saved_flightlog
+
+    return (path / "metadata.yaml").exists() or is_saved_flightlog(path)
+
+
+def _found_in(folder: Path) -> list[Path]:
+    """Logs below ``folder``, sorted: log files, and saved FlightLog folders (not entered)."""
+    from fahex_analysis.ingest.load import is_saved_flightlog
+
+    found: list[Path] = []
+    for root, dirs, files in os.walk(folder):
+        here = Path(root)
+        runs = sorted(d for d in dirs if is_saved_flightlog(here / d))
+        found.extend(here / d for d in runs)
+        dirs[:] = sorted(
+            d for d in dirs if d not in runs
+        )  # a saved run's parquet files are its own
+        found.extend(here / f for f in files if Path(f).suffix in LOG_SUFFIXES)
+    return sorted(found)
+
+
 def expand_logs(paths: Sequence[Path]) -> list[Path]:
-    """Files as given; folders (other than ROS 2 bag folders) searched recursively, sorted."""
+    """Files as given; folders (other than ROS 2 bag and saved FlightLog folders) searched
+    recursively for log files and saved FlightLog folders, sorted."""
     out: list[Path] = []
     for path in paths:
         check_input(path)
-        if path.is_dir() and not (path / "metadata.yaml").exists():
-            found = sorted(p for p in path.rglob("*") if p.is_file() and p.suffix in LOG_SUFFIXES)
+        if path.is_dir() and not _is_run_folder(path):
+            found = _found_in(path)
             if not found:
-                raise ConfigError(f"{path}: no logs ({', '.join(LOG_SUFFIXES)}) in this folder")
+                raise ConfigError(
+                    f"{path}: no logs ({', '.join(LOG_SUFFIXES)}) and no saved FlightLog "
+                    "folders (provenance.json) in this folder"
+                )
             out.extend(found)
         else:
             out.append(path)
@@ -139,6 +186,8 @@ def _validate(args: argparse.Namespace) -> tuple[list[Path], dict[str, Any] | No
     from fahex_analysis.report.outputs import check_report_target
 
     check_jobs(args.jobs)
+    if args.topic_map is not None:
+        check_config_file(args.topic_map, "--topic-map")
     check_finite("--rtol", args.rtol, low=0.0)
     check_finite("--atol", args.atol, low=0.0)
     logs = expand_logs(check_inputs(args.logs))
@@ -161,6 +210,13 @@ def _validate(args: argparse.Namespace) -> tuple[list[Path], dict[str, Any] | No
     return logs, expected, use_cache
 
 
+def _print_skipped(items: Sequence[SkippedOutput]) -> None:
+    """One stderr line per output the inputs did not allow: run, output, reason."""
+    for item in items:
+        text = f"{item.run}: {item.output} not computed: {item.reason}"
+        print(f"{PROG}: {printable(text)}", file=sys.stderr)
+
+
 def _body(args: argparse.Namespace) -> int:
     start = time.monotonic()
     logs, expected, use_cache = _validate(args)
@@ -178,9 +234,13 @@ def _run(
     use_cache: bool,
     start: float,
 ) -> int:
+    from fahex_analysis.flightlog import REQUIRED_TABLES
+    from fahex_analysis.ingest.topics import load_topic_map
     from fahex_analysis.report.expected import check_expected, format_diff_table, write_expected
     from fahex_analysis.report.outputs import ReportOptions
     from fahex_analysis.report.pipeline import analyse_logs, build_report
+
+    topic_map = load_topic_map(args.topic_map)  # a bad map fails before any log is read
 
     progress = Progress(len(logs), f"{PROG}: analysing", enabled=not args.quiet)
 
@@ -194,6 +254,8 @@ def _run(
         use_cache=use_cache,
         residuals=args.residuals,
         on_done=done,
+        topic_map=topic_map,
+        required=REQUIRED_TABLES if args.strict else (),
     )
     for failure in failures:
         print(f"{PROG}: skipped: {printable(failure.message)}", file=sys.stderr)
@@ -202,6 +264,8 @@ def _run(
         raise CheckError(f"{len(failures)} of {len(failures) + len(analyses)} runs failed ({what})")
     skipped = [{"files": [str(p) for p in f.paths], "problem": f.message} for f in failures]
     numbers = build_report(analyses, None)
+    _print_skipped(numbers.skipped)
+
     if args.check is not None and expected is not None:
         # Checked before anything is written: a drifting run (exit 1) leaves the previous report
         # and expected file in place, so CI never publishes numbers it has just rejected.
@@ -245,7 +309,10 @@ def _run(
             use_cache=use_cache,
             extra_provenance={"skipped_runs": skipped} if skipped else None,
             before_swap=record_expected,
+            topic_map=topic_map,
+            failures=failures,
         )
+        _print_skipped(build.skipped[len(numbers.skipped) :])  # the figures'
     for warning in build.warnings[:20]:
         print(f"{PROG}: warning: {printable(warning)}", file=sys.stderr)
     if len(build.warnings) > 20:
@@ -255,6 +322,7 @@ def _run(
     print(
         f"{PROG}: {len(analyses)} runs in {n_cases} cases, {len(build.metrics_df)} numbers"
         + (f", {len(failures)} runs skipped" if failures else "")
+        + (f", {len(build.skipped)} outputs not computed" if build.skipped else "")
         + f"{where} ({time.monotonic() - start:.1f} s)"
     )
     return 0

@@ -13,15 +13,19 @@ rotated with the message's own orientation; angular rates are body rates in both
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
+from fahex_analysis.columns import Columns
 from fahex_analysis.flightlog import TABLE_COLUMNS
-from fahex_analysis.ingest.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
+from fahex_analysis.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
 from fahex_analysis.quaternion import quat_rotate, quat_rotate_inverse
 from fahex_analysis.units import rad_s_to_rpm, rpm_to_rad_s
+
+if TYPE_CHECKING:  # the writer's direction takes DataFrames; readers never import pandas
+    import pandas as pd
 
 FieldColumns = Mapping[str, npt.NDArray[np.generic]]
 
@@ -74,12 +78,12 @@ def table_columns_ns(name: str) -> list[str]:
     return ["t_ns", *TABLE_COLUMNS[name][1:]]
 
 
-def empty_table_ns(name: str) -> pd.DataFrame:
+def empty_table_ns(name: str) -> Columns:
     """An empty reader-side table: ``t_ns`` int64, the other columns float64."""
-    data: dict[str, pd.Series] = {"t_ns": pd.Series(dtype="int64")}
+    data: dict[str, npt.NDArray[np.generic]] = {"t_ns": np.zeros(0, np.int64)}
     for col in TABLE_COLUMNS[name][1:]:
-        data[col] = pd.Series(dtype="float64")
-    return pd.DataFrame(data)
+        data[col] = np.zeros(0, np.float64)
+    return Columns(data, n=0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -137,15 +141,16 @@ def _rotate(
     return out.reshape(-1, 3)
 
 
-def _frame(t_ns: npt.NDArray[np.int64], cols: dict[str, npt.ArrayLike], name: str) -> pd.DataFrame:
-    data: dict[str, npt.ArrayLike] = {"t_ns": np.asarray(t_ns, dtype=np.int64)}
-    data.update(cols)
-    return pd.DataFrame(data, columns=table_columns_ns(name))
+def _frame(t_ns: npt.NDArray[np.int64], cols: dict[str, npt.ArrayLike], name: str) -> Columns:
+    """The reader-side table ``name``: its canonical columns, NaN where ``cols`` lacks one."""
+    stamps = np.asarray(t_ns, dtype=np.int64)
+    data: dict[str, npt.ArrayLike] = {"t_ns": stamps}
+    for column in table_columns_ns(name)[1:]:
+        data[column] = cols[column] if column in cols else np.full(len(stamps), np.nan)
+    return Columns(data, n=len(stamps))
 
 
-def pose_from_pose_stamped(
-    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
-) -> pd.DataFrame:
+def pose_from_pose_stamped(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> Columns:
     """pose/setpoint table from geometry_msgs/PoseStamped field columns."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "pose.position", _XYZ)}
     cols.update(_quat_wxyz(fields, "pose.orientation"))
@@ -154,25 +159,21 @@ def pose_from_pose_stamped(
 
 def pose_from_transform_stamped(
     fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
-) -> pd.DataFrame:
+) -> Columns:
     """pose table from geometry_msgs/TransformStamped field columns."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "transform.translation", _XYZ)}
     cols.update(_quat_wxyz(fields, "transform.rotation"))
     return _frame(t_ns, cols, name)
 
 
-def pose_from_odometry(
-    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
-) -> pd.DataFrame:
+def pose_from_odometry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> Columns:
     """pose table from nav_msgs/Odometry field columns (pose part only)."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "pose.pose.position", _XYZ)}
     cols.update(_quat_wxyz(fields, "pose.pose.orientation"))
     return _frame(t_ns, cols, name)
 
 
-def state_from_odometry(
-    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
-) -> pd.DataFrame:
+def state_from_odometry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> Columns:
     """state/sim_state table from nav_msgs/Odometry; twist.linear rotated body -> world."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "pose.pose.position", _XYZ)}
     q = _quat_wxyz(fields, "pose.pose.orientation")
@@ -184,16 +185,14 @@ def state_from_odometry(
     return _frame(t_ns, cols, name)
 
 
-def imu_from_imu(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+def imu_from_imu(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> Columns:
     """imu table from sensor_msgs/Imu (specific force and body rates)."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "linear_acceleration", ("ax", "ay", "az"))}
     cols.update(_vec(fields, "angular_velocity", ("gx", "gy", "gz")))
     return _frame(t_ns, cols, name)
 
 
-def esc_from_esc_telemetry(
-    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
-) -> pd.DataFrame:
+def esc_from_esc_telemetry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> Columns:
     """Long-form esc table (rotor 1..6 per message) from fahex_msgs/EscTelemetry; rpm -> rad/s."""
     n = len(t_ns)
 
@@ -212,7 +211,7 @@ def esc_from_esc_telemetry(
 
 def controller_from_controller_state(
     fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
-) -> pd.DataFrame:
+) -> Columns:
     """controller table from fahex_msgs/ControllerState (``injected_noise`` -> noise_1..6)."""
     n = len(t_ns)
     cols: dict[str, npt.ArrayLike] = {
@@ -226,7 +225,7 @@ def controller_from_controller_state(
     return _frame(t_ns, cols, name)
 
 
-def events_from_event(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> pd.DataFrame:
+def events_from_event(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> Columns:
     """events table from fahex_msgs/Event."""
     cols: dict[str, npt.ArrayLike] = {
         "name": np.asarray(fields["name"], dtype=object).astype(str),
@@ -237,7 +236,7 @@ def events_from_event(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: s
 
 def wrench_from_wrench_stamped(
     fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
-) -> pd.DataFrame:
+) -> Columns:
     """sim_wrench table from geometry_msgs/WrenchStamped (body frame force and torque)."""
     cols: dict[str, npt.ArrayLike] = {**_vec(fields, "wrench.force", ("fx", "fy", "fz"))}
     cols.update(_vec(fields, "wrench.torque", ("mx", "my", "mz")))
@@ -254,7 +253,7 @@ def _px4_vectors(fields: FieldColumns, path: str, n: int) -> npt.NDArray[np.floa
 
 def imu_from_sensor_combined(
     fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
-) -> pd.DataFrame:
+) -> Columns:
     """imu table from px4_msgs/SensorCombined; accelerometer and gyro FRD -> FLU."""
     n = len(t_ns)
     acc = flu_from_frd(_px4_vectors(fields, "accelerometer_m_s2", n))
@@ -266,7 +265,7 @@ def imu_from_sensor_combined(
 
 def state_from_vehicle_odometry(
     fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
-) -> pd.DataFrame:
+) -> Columns:
     """state table from px4_msgs/VehicleOdometry: NED/FRD -> ENU/FLU, body velocity -> world.
 
     ``q`` is (w, x, y, z) FRD body -> NED world; a world FRD pose frame (heading arbitrary) is
@@ -290,9 +289,7 @@ def state_from_vehicle_odometry(
     return _frame(t_ns, cols, name)
 
 
-def esc_from_esc_status(
-    fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str
-) -> pd.DataFrame:
+def esc_from_esc_status(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> Columns:
     """Long-form esc table from px4_msgs/EscStatus ``esc[0..5]``; esc_rpm -> rad/s.
 
     Reports at or beyond ``esc_count`` are not ESCs that answered: their rows are NaN.
@@ -317,7 +314,7 @@ def esc_from_esc_status(
     return _frame(np.repeat(np.asarray(t_ns, dtype=np.int64), N_ROTORS), cols, name)
 
 
-Converter = Callable[[FieldColumns, npt.NDArray[np.int64], str], pd.DataFrame]
+Converter = Callable[[FieldColumns, npt.NDArray[np.int64], str], Columns]
 
 # (table, message type) -> converter: every message type each table accepts from ROS logs.
 CONVERTERS: dict[tuple[str, str], Converter] = {

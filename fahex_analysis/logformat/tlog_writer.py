@@ -35,7 +35,7 @@ import numpy.typing as npt
 import pandas as pd
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from fahex_analysis.ingest.frames import frd_from_flu, ned_from_enu, q_ned_frd_from_enu_flu
+from fahex_analysis.frames import frd_from_flu, ned_from_enu, q_ned_frd_from_enu_flu
 
 LINK_DELAY_NS = 1_500_000  # one-way serial/UDP link delay between flight controller and companion
 FC_SYSTEM, FC_COMPONENT = 1, 1  # autopilot

@@ -1,4 +1,8 @@
-"""Frame conversions at the ingest boundary: NED/FRD (PX4, ArduPilot, MAVLink) to ENU/FLU.
+"""Frame conversions between NED/FRD (PX4, ArduPilot, MAVLink) and the project's ENU/FLU.
+
+Core, not ingest: the readers convert NED/FRD sources on the way in, and the simulator's
+writers (``logformat.tlog_writer``, ``logformat.tables``) convert back on the way out, so both
+sides use these functions without the core importing a stage.
 
 The project's frames (see docs/platform.md#frames): world ENU (x east, y north, z up), body FLU
 (x forward, y left, z up), quaternions scalar first ``(w, x, y, z)`` with ``R(q)`` mapping body
