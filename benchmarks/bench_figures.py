@@ -1,29 +1,37 @@
-"""Benchmark the report's six figures: draw and save (PDF + PNG) time, full lines vs decimated.
+"""Benchmark the report's six figures: draw and save (PDF + PNG) time, before and after issue 14.
 
     python benchmarks/bench_figures.py                      # 40 s runs (exp1's full length)
     python benchmarks/bench_figures.py --duration-s 120 --repeat 3
     python benchmarks/bench_figures.py --profile fig1_exp1  # cProfile of one figure's save
 
 Builds the six figures in-process from synthetic series shaped like a campaign's representative
-runs (Vicon 250 Hz, ESC and rotor commands 500 Hz, steps, noise and one-sample spikes). "full" is
-the report before issue 14: every sample (``decimate=False``) and matplotlib's plain ``savefig``
-of the PDF and the PNG (each laying the figure out again); "thin" is the report now: decimated
-lines and ``save_figure`` (one layout, one draw per file). Per figure it prints the draw time
-(building the Figure) and the save time (PDF + PNG), wall / CPU, best of ``--repeat``, and the
-full / thin ratio of the total. One process, one core: what one report worker spends per figure.
-The machine's load moves these numbers by tens of percent; compare columns of one run.
+runs (Vicon 250 Hz, ESC and rotor commands 500 Hz, steps, noise and one-sample spikes). Three ways
+of making each figure, in one run so the columns compare:
+
+- "full", the report before issue 14: every sample (``decimate=False``), the full DejaVu Sans
+  faces, matplotlib's plain ``savefig`` of the PDF and the PNG (each laying the figure out again);
+- "prev", the first pass at it: decimated lines, one layout for both files, full faces;
+- "thin", the report now: decimated lines and ``save_figure`` (one layout, ticks held fixed for
+  both draws, text in the cut DejaVu Sans copy, so the PDF's font subsetting reads a small face).
+
+Per figure it prints the draw time (building the Figure) and the save time (PDF + PNG), wall /
+CPU, best of ``--repeat``, and the full / thin ratio of the total. One process, one core: what one
+report worker spends per figure. The machine's load moves these numbers by tens of percent;
+compare columns of one run. "full" and "prev" swap ``figures._style`` for the plain style
+(the full faces) while they run: the figure functions take their fonts from it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import functools
 import pstats
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -102,6 +110,26 @@ def _timed(fn: Callable[[], object]) -> tuple[object, float, float]:
     return out, time.perf_counter() - wall, time.process_time() - cpu
 
 
+@contextlib.contextmanager
+def _plain_style() -> Iterator[None]:
+    """The style without the cut font: text in the full DejaVu Sans faces, as before."""
+    import matplotlib
+
+    with matplotlib.rc_context(dict(figs._STYLE)):
+        yield
+
+
+@contextlib.contextmanager
+def _full_fonts() -> Iterator[None]:
+    """Make and save figures with the full faces (the figure functions read ``_style``)."""
+    style = figs._style
+    figs._style = _plain_style  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        figs._style = style  # type: ignore[assignment]
+
+
 def plain_save(fig: figs.Figure, folder: Path, stem: str) -> None:
     """PDF + PNG the way ``savefig`` does it on its own: each file lays the figure out again."""
     with figs._style():
@@ -109,17 +137,35 @@ def plain_save(fig: figs.Figure, folder: Path, stem: str) -> None:
         fig.savefig(folder / f"{stem}.png", dpi=figs.PNG_DPI, metadata={"Software": None})
 
 
-def measure(make: Make, decimate: bool, folder: Path, repeat: int) -> tuple[float, ...]:
+def previous_save(fig: figs.Figure, folder: Path, stem: str) -> None:
+    """PDF + PNG as the first decimated report did: one layout, ticks recomputed per draw."""
+    with figs._style():
+        engine = fig.get_layout_engine()
+        figs._lay_out_for_pdf(fig)
+        fig.set_layout_engine(None)
+        try:
+            fig.savefig(folder / f"{stem}.pdf", metadata={"CreationDate": None, "ModDate": None})
+            fig.savefig(folder / f"{stem}.png", dpi=figs.PNG_DPI, metadata={"Software": None})
+        finally:
+            fig.set_layout_engine(engine)
+
+
+WAYS = ("full", "prev", "thin")
+
+
+def measure(make: Make, way: str, folder: Path, repeat: int) -> tuple[float, ...]:
     """Best-of-``repeat`` (draw wall, draw CPU, save wall, save CPU) [s] of one figure.
 
-    ``decimate`` True: the report now (``save_figure``); False: before (``plain_save``).
+    ``way``: "full" (before issue 14), "prev" (decimated, full faces) or "thin" (now).
     """
-    save = figs.save_figure if decimate else plain_save
+    save = {"full": plain_save, "prev": previous_save, "thin": figs.save_figure}[way]
+    decimate = way != "full"
     best = [float("inf")] * 4
     for _ in range(repeat):
-        fig, dw, dc = _timed(lambda: make(decimate))
-        assert isinstance(fig, figs.Figure)
-        _, sw, sc = _timed(functools.partial(save, fig, folder, "fig"))
+        with _full_fonts() if way != "thin" else contextlib.nullcontext():
+            fig, dw, dc = _timed(lambda: make(decimate))
+            assert isinstance(fig, figs.Figure)
+            _, sw, sc = _timed(functools.partial(save, fig, folder, "fig"))
         best = [min(a, b) for a, b in zip(best, (dw, dc, sw, sc), strict=True)]
     return tuple(best)
 
@@ -131,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=2, help="best of this many (2)")
     p.add_argument("--only", default="", help="comma list of figure stems (default all)")
     p.add_argument("--profile", default="", help="a figure stem: cProfile its decimated save")
-    p.add_argument("--no-full", action="store_true", help="skip the 'full' (before) figures")
+    p.add_argument("--no-full", action="store_true", help="time only 'thin' (now)")
     args = p.parse_args(argv)
     makers = figure_makers(args.duration_s)
     with tempfile.TemporaryDirectory(prefix="bench-figures-") as tmp:
@@ -145,19 +191,19 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         stems = [s for s in args.only.split(",") if s] or list(makers)
         figs.save_figure(makers["fig4_exp4_50hz"](True), folder, "warm")  # fonts, imports
+        with _full_fonts():
+            previous_save(makers["fig4_exp4_50hz"](True), folder, "warm")
+        ways = ("thin",) if args.no_full else WAYS
         print(f"{args.duration_s:g} s runs; best of {args.repeat}; seconds, wall / CPU")
-        head = "draw full   draw thin   save full   save thin   total full  total thin"
-        print(f"{'figure':<17} {head}  ratio")
+        head = "  ".join(f"{part} {way:<5}" for part in ("draw", "save", "total") for way in ways)
+        print(f"{'figure':<17} {head}" + ("  full/thin" if len(ways) > 1 else ""))
         for stem in stems:
-            thin = measure(makers[stem], True, folder, args.repeat)
-            full = thin if args.no_full else measure(makers[stem], False, folder, args.repeat)
-            cells = []
-            for f, t in ((full[:2], thin[:2]), (full[2:], thin[2:])):
-                cells += [f"{f[0]:5.2f}/{f[1]:4.2f}", f"{t[0]:5.2f}/{t[1]:4.2f}"]
-            tot_f, tot_t = full[0] + full[2], thin[0] + thin[2]
-            cpu_f, cpu_t = full[1] + full[3], thin[1] + thin[3]
-            cells += [f"{tot_f:5.2f}/{cpu_f:4.2f}", f"{tot_t:5.2f}/{cpu_t:4.2f}"]
-            print(f"{stem:<17} " + "  ".join(cells) + f"  {tot_f / tot_t:5.1f}x")
+            got = {way: measure(makers[stem], way, folder, args.repeat) for way in ways}
+            cells = [f"{got[w][0]:5.2f}/{got[w][1]:4.2f}" for w in ways]
+            cells += [f"{got[w][2]:5.2f}/{got[w][3]:4.2f}" for w in ways]
+            cells += [f"{got[w][0] + got[w][2]:5.2f}/{got[w][1] + got[w][3]:4.2f}" for w in ways]
+            ratio = (got["full"][0] + got["full"][2]) / (got["thin"][0] + got["thin"][2])
+            print(f"{stem:<17} " + "  ".join(cells) + (f"  {ratio:5.1f}x" if len(ways) > 1 else ""))
     return 0
 
 

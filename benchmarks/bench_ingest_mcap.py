@@ -147,7 +147,11 @@ def main(argv: list[str] | None = None) -> int:
             return n
 
         rows = [
-            ("file -> arrays", "read_ros_columns (all topics -> tables)", *_best(ours, args.repeat)),
+            (
+                "file -> arrays",
+                "read_ros_columns (all topics -> tables)",
+                *_best(ours, args.repeat),
+            ),
             (
                 "file -> arrays",
                 "mcap reader + rosbags (fixed topics)",
@@ -191,7 +195,9 @@ def main(argv: list[str] | None = None) -> int:
             f"{label:<54} {n:>9} {seconds:>8.3f} {rate / 1e3:>9.0f} "
             f"{rate / rosbags_rate[kind]:>10.1f}"
         )
-    print(f"read_ros_columns peak traced memory: {peak / 1e6:.1f} MB ({peak / size:.1f} x file size)")
+    print(
+        f"read_ros_columns peak traced memory: {peak / 1e6:.1f} MB ({peak / size:.1f} x file size)"
+    )
     return 0
 
 

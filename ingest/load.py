@@ -359,7 +359,7 @@ def _saved_problem(meta: dict[str, Any], directory: Path) -> str | None:
 
 
 def missing_tables(flightlog: FlightLog) -> list[str]:
-    """The tables of ``REQUIRED_TABLES`` (what replay reads) that ``flightlog`` does not have."""
+    """The tables of ``REQUIRED_TABLES`` (what metrics and replay read) that ``flightlog`` lacks."""
     return [name for name in REQUIRED_TABLES if name not in flightlog.tables]
 
 

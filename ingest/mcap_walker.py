@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import struct
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from io import BytesIO
@@ -44,6 +43,7 @@ from rosbags.typesys.base import TypesysError
 from fahex_analysis.errors import LogFormatError
 from fahex_analysis.flightlog import Provenance
 from fahex_analysis.ingest.channels import Channel, Gather
+from fahex_analysis.ingest.checksum import crc32
 from fahex_analysis.ingest.errtext import one_line
 from fahex_analysis.ingest.inflate import chunk_limit_problem, inflate
 from fahex_analysis.logformat.cdr import NotFixedLayout
@@ -223,7 +223,7 @@ class McapWalker:
             self.provenance.warn(f"{self.path.name}: footer points outside the file; scanning")
             return None
         blob = self.read_at(summary_start, footer + 9 + 16 - summary_start)
-        if crc and zlib.crc32(blob) != crc:
+        if crc and crc32(blob) != crc:
             self.provenance.warn(f"{self.path.name}: summary CRC mismatch; scanning instead")
             return None
         chunks: list[ChunkIndex] = []
@@ -343,7 +343,8 @@ class McapWalker:
                     del inner
                     continue
                 offsets = np.unique(np.concatenate(list(plan.offsets.values())))
-                if offsets.max() + _MESSAGE_HEAD > len(inner):
+                # A damaged index entry (>= 2**63 read as int64) is negative: walk the chunk.
+                if offsets.min() < 0 or offsets.max() + _MESSAGE_HEAD > len(inner):
                     offsets = None
             self._gather_chunk(inner, offsets, pos)
             del inner  # one chunk inflated at a time
@@ -461,7 +462,7 @@ class McapWalker:
         inner = _inflated(chunk.compression, chunk.data, chunk.uncompressed_size)
         if len(inner) != chunk.uncompressed_size:
             raise DamagedRecord("chunk size differs from its header")
-        if chunk.uncompressed_crc and zlib.crc32(inner) != chunk.uncompressed_crc:
+        if chunk.uncompressed_crc and crc32(inner) != chunk.uncompressed_crc:
             raise DamagedRecord("CRC mismatch")
         return inner
 
@@ -518,8 +519,12 @@ class McapWalker:
         if len(offsets) == 0:
             return 0
         warn = not self.quiet
-        if len(buf) < _MESSAGE_HEAD or offsets.max() + _MESSAGE_HEAD > len(buf):
-            keep = offsets + _MESSAGE_HEAD <= len(buf)
+        if (
+            len(buf) < _MESSAGE_HEAD
+            or offsets.min() < 0
+            or offsets.max() + _MESSAGE_HEAD > len(buf)
+        ):
+            keep = (offsets >= 0) & (offsets + _MESSAGE_HEAD <= len(buf))
             if warn:
                 self.provenance.warn(
                     f"{self.path.name}: {int((~keep).sum())} message records past the end of "

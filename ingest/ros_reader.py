@@ -76,11 +76,13 @@ def _bag_errors() -> tuple[type[BaseException], ...]:
 
     Their own errors, and what their pure-Python parsers let through from corrupt bytes: a
     length field read as 2**40 bytes (MemoryError), an index or offset past a buffer
-    (IndexError, KeyError, struct.error, ValueError), a damaged SQLite storage
-    (sqlite3.DatabaseError), and the ValueError / LogFormatError of ``bag1_scan.inflate_chunk``,
-    which rosbags calls to inflate ROS 1 chunks. Imported here: rosbags' reader stack loads
-    only when a bag is read.
+    (IndexError, KeyError, struct.error, ValueError), a record header that fails one of the
+    ROS 1 reader's ``assert`` checks (AssertionError), a damaged SQLite storage (apsw.Error,
+    which rosbags reads .db3 files with, or sqlite3.DatabaseError), and the ValueError of
+    ``bag1_scan.inflate_chunk``, which rosbags calls to inflate ROS 1 chunks. Imported here:
+    rosbags' reader stack loads only when a bag is read.
     """
+    import apsw
     from rosbags.highlevel import AnyReaderError
     from rosbags.rosbag1 import ReaderError as Bag1Error
     from rosbags.rosbag2 import ReaderError as Bag2Error
@@ -99,6 +101,8 @@ def _bag_errors() -> tuple[type[BaseException], ...]:
         OverflowError,
         EOFError,
         MemoryError,
+        AssertionError,
+        apsw.Error,
         sqlite3.DatabaseError,
     )
 
@@ -158,9 +162,7 @@ def read_ros_columns(
     if fmt is None:
         path, fmt = locate_log(path)
     if fmt not in ROS_FORMATS:
-        raise LogFormatError(
-            path, f"not an MCAP file, ROS 1 bag or ROS 2 bag folder (a {fmt} log; unknown magic)"
-        )
+        raise LogFormatError(path, f"not an MCAP file, ROS 1 bag or ROS 2 bag folder (a {fmt} log)")
     try:
         if fmt is LogFormat.MCAP:
             with open(path, "rb") as fh:

@@ -39,7 +39,7 @@ import os
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -243,7 +243,10 @@ _FONT_CODEPOINTS = (
 )
 # The source face of each subset, as matplotlib finds it for the default text ("DejaVu Sans")
 # and for mathtext's italic ("DejaVu Sans:italic"): the subset has these files' glyphs.
-_FONT_FACES = (("normal", ""), ("italic", " Oblique"))
+_FONT_FACES: tuple[tuple[Literal["normal", "italic"], str], ...] = (
+    ("normal", ""),
+    ("italic", " Oblique"),
+)
 _FONT_CACHE_VERSION = "2"
 
 
@@ -256,7 +259,7 @@ def _subset_font(source: Path, style_suffix: str, cache_dir: Path) -> Path:
     """
     import hashlib
 
-    import fontTools
+    import fontTools  # type: ignore[import-untyped]
     from fontTools import subset
 
     data = source.read_bytes()
@@ -296,22 +299,36 @@ def _subset_font(source: Path, style_suffix: str, cache_dir: Path) -> Path:
 
 
 @functools.cache
-def _register_report_fonts() -> str:
-    """Subset the text fonts once per process and register them; returns the family name.
-
-    Why: the PDF's Type 42 embedding subsets every font it uses with fontTools, which first
-    decompiles the whole 750 kB DejaVu Sans (0.3–0.5 s a font, twice a figure or more). On a
-    font of the ~400 glyphs figures can use that is a few milliseconds. The glyphs themselves
-    (outlines, advances, kerning) are DejaVu Sans's, so the figures look the same.
-    """
+def _report_font_files() -> tuple[str, ...]:
+    """The cut faces' files (made or found in the cache once per process)."""
     import matplotlib
     from matplotlib import font_manager
 
     cache_dir = Path(matplotlib.get_cachedir()) / "fahex-report-fonts"
+    files = []
     for style, suffix in _FONT_FACES:
         props = font_manager.FontProperties(family="DejaVu Sans", style=style)
         source = Path(font_manager.findfont(props, fallback_to_default=False))
-        font_manager.fontManager.addfont(_subset_font(source, suffix, cache_dir))
+        files.append(str(_subset_font(source, suffix, cache_dir)))
+    return tuple(files)
+
+
+def _register_report_fonts() -> str:
+    """Make the cut faces known to matplotlib's font manager; returns their family name.
+
+    Why: the PDF's Type 42 embedding subsets every font it uses with fontTools, which first
+    decompiles the whole 750 kB DejaVu Sans (0.3–0.5 s a font, twice a figure or more). On a
+    font of the ~400 glyphs figures can use that is a few milliseconds. The glyphs themselves
+    (outlines, advances, kerning) are DejaVu Sans's, so the figures look the same. Checked on
+    each use, so a font manager rebuilt since (a test may) gets them again.
+    """
+    from matplotlib import font_manager
+
+    manager = font_manager.fontManager
+    known = {entry.fname for entry in manager.ttflist}
+    for path in _report_font_files():
+        if path not in known:
+            manager.addfont(path)
     return REPORT_FONT_FAMILY
 
 
@@ -783,15 +800,16 @@ def _ticks_fixed(fig: Figure) -> Iterator[None]:
     or four times per file); once the layout is done they cannot change, so the PDF and the PNG
     take them as fixed lists, the same values and strings. The originals come back afterwards.
     """
-    from matplotlib.ticker import FixedFormatter, FixedLocator
+    from matplotlib.axis import Ticker
+    from matplotlib.ticker import FixedFormatter, FixedLocator, Formatter, Locator
 
-    saved = []
+    saved: list[tuple[Ticker, Locator | None, Formatter | None]] = []
     for ax in fig.axes:
         for axis in (ax.xaxis, ax.yaxis):
             ticker = axis.major  # shared axes share one Ticker: freeze it once
-            if any(ticker is held for held, _, _ in saved):
+            if ticker.formatter is None or any(ticker is held for held, _, _ in saved):
                 continue
-            locs = axis.get_majorticklocs()
+            locs = [float(v) for v in axis.get_majorticklocs()]
             formatter = FixedFormatter(ticker.formatter.format_ticks(locs))
             formatter.set_offset_string(ticker.formatter.get_offset())
             formatter.set_axis(axis)
@@ -802,8 +820,8 @@ def _ticks_fixed(fig: Figure) -> Iterator[None]:
     try:
         yield
     finally:
-        for ticker, locator, formatter in saved:
-            ticker.locator, ticker.formatter = locator, formatter
+        for ticker, old_locator, old_formatter in saved:
+            ticker.locator, ticker.formatter = old_locator, old_formatter  # type: ignore[assignment]
 
 
 def save_figure(

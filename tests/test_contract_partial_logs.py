@@ -18,7 +18,7 @@ import pytest
 from fahex_analysis.cli.ingest import main as ingest_main
 from fahex_analysis.cli.report import main as report_main
 from fahex_analysis.flightlog import RunId
-from fahex_analysis.ingest.load import load_flightlog
+from fahex_analysis.ingest.load import load_flightlog, read_saved_flightlog
 from fahex_analysis.logformat.mcap_writer import write_run_mcap
 from fahex_analysis.report.pipeline import analyse_logs, build_report
 
@@ -72,7 +72,7 @@ def test_ingest_writes_what_it_can_and_names_the_rest(
     assert "required signal 'state' not found" in capsys.readouterr().err
 
 
-def test_ingest_fails_only_when_no_table_was_found(
+def test_a_log_without_any_known_signal_is_written_as_provenance_naming_its_topics(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     sample = load_flightlog(SAMPLE, use_cache=False)
@@ -86,11 +86,13 @@ def test_ingest_fails_only_when_no_table_was_found(
         start_ns=0,
         topic_map={"sim_wrench": "/force_torque"},
     )
-    assert ingest_main([str(log), "--out", str(tmp_path / "o"), "--no-cache"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"fahex-ingest: {log}: no table could be built")
-    assert "/force_torque" in err[0] and "--topic-map" in err[0]
-    assert not (tmp_path / "o" / "exp2_indi_nominal_run01").exists()
+    assert ingest_main([str(log), "--out", str(tmp_path / "o"), "--no-cache"]) == 0
+    out = capsys.readouterr().out
+    assert "warning: no table could be built" in out
+    assert "/force_torque" in out and "--topic-map" in out
+    saved = read_saved_flightlog(tmp_path / "o" / "exp2_indi_nominal_run01")
+    assert len(saved.tables) == 0  # a log like any other: commands say what it lacks
+    assert any("no table could be built" in w for w in saved.provenance.warnings)
 
 
 def test_metrics_of_a_partial_log_equal_those_of_the_complete_log(
@@ -146,6 +148,7 @@ REAL_NAMES = (
     "eaics-plane385-cube-bench.tlog",
     "pyulog-cubeorange-vtol-small.ulg",
     "SITL-pyulog-px4events-escstatus.ulg",
+    "crab-loadcell-servo-ros2jazzy.mcap",  # a legged robot: readable, no signal ingest knows
 )
 
 
@@ -158,11 +161,12 @@ def test_real_logs_ingest_without_flags_and_report_says_what_it_cannot(
     assert ingest_main([*logs, "--out", str(tmp_path / "o"), "--no-cache"]) == 0
     text = capsys.readouterr().out
     assert text.count("  missing: ") == len(REAL_NAMES)
+    assert "warning: no table could be built" in text and "/load_cell_data" in text
     assert "missing: pose, esc, setpoint (not in the log" in text  # DataFlash, tlog, ULog
     assert "rc_out " in text  # the flight-controller outputs are kept, and read back:
     for name in REAL_NAMES:
         saved = load_flightlog(tmp_path / "o" / Path(name).stem, required=())
-        assert len(saved.tables) >= 2
+        assert len(saved.tables) >= (0 if name.startswith("crab") else 2)
     # Nothing of them is a tracking metric (no controller reference): each says why, one line.
     # The saved folders are the report's logs (no second ingest).
     assert report_main([str(tmp_path / "o"), "--no-report", "--quiet", "--no-cache"]) == 2

@@ -1,15 +1,19 @@
-"""Decimated figures look like the full ones: min/max per column keeps every peak.
+"""The report's fast figures look like the ones before: min/max per column keeps every peak.
 
 Each report figure is drawn twice from the same synthetic series (a few 10⁴ samples per line,
-with one-sample spikes): with every sample (``decimate=False``, the rendering before decimation
-existed) and decimated (the default). The PNGs are compared after a small blur, block-averaged
-to coarse tiles: the worst tile must stay within a coarse tolerance. A decimator that drops a
-spike (plain striding) makes the same comparison fail, so the test can see a lost peak.
+with one-sample spikes): as before issue 14 (every sample, ``decimate=False``, the full DejaVu
+Sans faces) and as the report draws it now (decimated, the cut font), both through matplotlib's
+plain ``savefig`` (``tests/test_report_figure_fonts.py`` checks that ``save_figure``'s fixed
+ticks and cut font change no pixel of the previous save path). The PNGs are compared after a small
+blur, block-averaged to coarse tiles: the worst tile must stay within a coarse tolerance. A
+decimator that drops a spike (plain striding) makes the same comparison fail, so the test can see
+a lost peak.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -144,9 +148,25 @@ def _grey_tiles(png: Path, tile: int = TILE_PX) -> FloatArray:
     return np.asarray(tiles, dtype=np.float64)
 
 
+@contextlib.contextmanager
+def _before() -> Iterator[None]:
+    """Figures made and saved as before issue 14: the style without the cut font."""
+    import matplotlib
+
+    @contextlib.contextmanager
+    def plain() -> Iterator[None]:
+        with matplotlib.rc_context(dict(figs._STYLE)):
+            yield
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(figs, "_style", plain)
+        yield
+
+
 def _render(make: Callable[[bool], figs.Figure], decimate: bool, png: Path) -> FloatArray:
-    # The PNG as save_figure writes it (its style: no path simplification).
-    with figs._style():
+    # The PNG as savefig writes it in the report's style (no path simplification); the full
+    # rendering also in the full DejaVu Sans faces, as before the cut font.
+    with contextlib.nullcontext() if decimate else _before(), figs._style():
         make(decimate).savefig(png, format="png", dpi=DPI)
     return _grey_tiles(png)
 

@@ -6,11 +6,11 @@ folders are other runs. Each run is written to ``DIR/<run-stem>/<table>.parquet`
 ``provenance.json``, where the stem is the run identity (``fahex_run`` metadata, file name or
 manifest; see ``docs/logs.md``) or, without one, the file's stem; a folder name that would leave
 ``DIR`` is refused. Two logs of one call that would write the same folder are refused, naming both;
-neither is written. Every table the log gives is written; the ones replay reads (pose, imu, esc,
-state, setpoint) that it lacks are named in the summary (``missing: …``) and in provenance.json
-(``missing_tables``), and the run still succeeds. A run fails (exit 2) only when nothing readable
-was found: no table at all. ``--strict`` refuses a run lacking any of those five tables (the old
-default); ``--allow-missing`` is accepted and changes nothing (it is the default now).
+neither is written. Every table the log gives is written; the ones a full analysis reads (pose,
+imu, esc, state, setpoint) that it lacks are named in the summary (``missing: …``) and in
+provenance.json (``missing_tables``), and the run still succeeds. A run fails (exit 2) only when
+nothing readable was found: no table at all. ``--strict`` refuses a run lacking any of those five
+tables (the old default); ``--allow-missing`` is accepted and changes nothing (the default now).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from fahex_analysis.cli.validate import (
     check_jobs,
     usable_cache_dir,
 )
-from fahex_analysis.errors import FahexError, LogFormatError
+from fahex_analysis.errors import FahexError, MissingSignalError
 from fahex_analysis.flightlog import REQUIRED_TABLES, FlightLog
 from fahex_analysis.identity import log_stem
 from fahex_analysis.progress import Progress
@@ -136,6 +136,7 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
 
     User errors come back as a one-line ``RunResult.error``; with ``catch=False`` they propagate.
     """
+    from fahex_analysis.ingest.errtext import lost_data_note
     from fahex_analysis.ingest.load import load_flightlog, save_flightlog
     from fahex_analysis.ingest.topics import load_topic_map
 
@@ -148,7 +149,18 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
             required=REQUIRED_TABLES if job.strict else (),
         )
         if not len(flightlog.tables):
-            raise NothingReadableError(job.paths, flightlog.provenance.message_counts)
+            prov = flightlog.provenance
+            if not any(prov.message_counts.values()):
+                # Nothing readable at all (every chunk damaged, or an empty recording): an error.
+                raise MissingSignalError(
+                    job.paths[0],
+                    REQUIRED_TABLES[0],
+                    prov.message_counts,
+                    cause=lost_data_note(prov.repairs),
+                )
+            # A readable log holding none of the signals ingest knows (another robot's log, or
+            # topics a --topic-map would name): written as provenance only, with the reason.
+            prov.warn(nothing_built(prov.message_counts))
         stem = flightlog.run.stem if flightlog.run is not None else log_stem(job.paths[0])
         target = output_path(job.out, stem)
         # Staged beside the target under the name atomic.clean_stale knows; moved in by ``main``
@@ -169,17 +181,14 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
     return RunResult(job.stem, summarize(flightlog, stem), None, target, staged, job.paths)
 
 
-class NothingReadableError(LogFormatError):
-    """No table at all could be built from a run's files (the one case ingest fails on data)."""
-
-    def __init__(self, paths: Sequence[Path], counts: dict[str, int]) -> None:
-        topics = ", ".join(sorted(counts)[:8]) + (" …" if len(counts) > 8 else "")
-        super().__init__(
-            paths[0],
-            "no table could be built: none of its signals is one ingest reads "
-            f"(topics/messages present: {topics or 'none'}); a --topic-map naming its topics "
-            "may help (docs/logs.md#topics)",
-        )
+def nothing_built(counts: dict[str, int]) -> str:
+    """The warning of a run from which no table could be built, naming the topics it has."""
+    topics = ", ".join(sorted(counts)[:8]) + (" …" if len(counts) > 8 else "")
+    return (
+        "no table could be built: none of its signals is one ingest reads "
+        f"(topics/messages present: {topics or 'none'}); a --topic-map naming its topics "
+        "may help (docs/logs.md#topics)"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -218,7 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--strict",
         action="store_true",
-        help="refuse (exit 2) a run lacking any table replay reads: pose, imu, esc, state, "
+        help="refuse (exit 2) a run lacking any table a full analysis reads: pose, imu, esc, "
+        "state, "
         "setpoint (default: write what the log has and name what it lacks)",
     )
     parser.add_argument(

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -30,7 +31,12 @@ from typing import TYPE_CHECKING
 
 from fahex_analysis.atomic import check_output_dir, check_output_file, writing
 from fahex_analysis.cli.common import output_path, printable, run_command
-from fahex_analysis.cli.validate import check_config_file, check_finite, check_input
+from fahex_analysis.cli.validate import (
+    check_config_file,
+    check_finite,
+    check_input,
+    usable_cache_dir,
+)
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import CONTROLLER_COLUMNS, FlightLog
 
@@ -129,6 +135,11 @@ def _validate(args: argparse.Namespace) -> None:
     check_input(args.log)
     if args.topic_map is not None:
         check_config_file(args.topic_map, "--topic-map")
+    if not args.no_cache:
+        warning = usable_cache_dir(args.cache_dir)
+        if warning is not None:
+            print(f"{PROG}: warning: {printable(warning)}", file=sys.stderr)
+            args.no_cache = True
     if args.rate is not None:
         low, high = RATE_RANGE_HZ
         check_finite("--rate", args.rate, low=low, high=high, unit="Hz")
@@ -157,7 +168,13 @@ def _body(args: argparse.Namespace) -> int:
 
     # Only what the controllers read is required, and replay checks it itself, naming every
     # missing table in one line (a log without pose replays; ingest would have refused it).
-    log = load_flightlog(args.log, topic_map=load_topic_map(args.topic_map), required=())
+    log = load_flightlog(
+        args.log,
+        topic_map=load_topic_map(args.topic_map),
+        cache_dir=args.cache_dir,
+        use_cache=not args.no_cache,
+        required=(),
+    )
     result = replay(
         log,
         args.controller,
@@ -268,6 +285,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         metavar="FILE",
         help="TOML file with a [topics] table renaming the default topics (as fahex-ingest)",
+    )
+    parser.add_argument("--no-cache", action="store_true", help="ignore and do not fill the cache")
+    parser.add_argument(
+        "--cache-dir",
+        type=Path,
+        metavar="DIR",
+        help="ingest cache folder (default ~/.cache/fahex-analysis/ingest)",
     )
     parser.add_argument(
         "--controller",

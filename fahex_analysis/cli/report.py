@@ -152,6 +152,8 @@ def _found_in(folder: Path) -> list[Path]:
     found: list[Path] = []
     for root, dirs, files in os.walk(folder):
         here = Path(root)
+        # Hidden folders are staging or replaced copies (``.run.tmp-…``, ``.run.old-…``).
+        dirs[:] = [d for d in dirs if not d.startswith(".")]
         runs = sorted(d for d in dirs if is_saved_flightlog(here / d))
         found.extend(here / d for d in runs)
         dirs[:] = sorted(
