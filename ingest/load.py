@@ -130,11 +130,60 @@ def _digest(path: Path) -> tuple[int, str]:
     return size, digest.hexdigest()
 
 
-def _source(path: Path) -> Source:
-    """Detect and hash ``path`` (a bare .db3 becomes its bag folder)."""
+def _source(path: Path, memo: Path | None = None) -> Source:
+    """Detect and hash ``path`` (a bare .db3 becomes its bag folder); see ``_memo_digest``."""
     path, fmt = _locate(path)
-    size, sha256 = _digest(path)
+    size, sha256 = _digest(path) if memo is None else _memo_digest(path, memo)
     return Source(path=path, format=fmt, size=size, sha256=sha256)
+
+
+DIGEST_MEMO = "digests"  # folder of the cache holding the hashes of files seen before
+
+
+def _stat_identity(path: Path) -> str | None:
+    """What changes whenever a file's content may have: device, inode, size, mtime, ctime.
+
+    ctime cannot be set back by a user (``touch -d`` sets mtime only), and any write moves it;
+    a file whose identity is unchanged has the content it had when it was hashed.
+    """
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    if not path.is_file():
+        return None  # a ROS 2 bag folder: hashed each time (its members could change alone)
+    real = os.path.realpath(path)
+    return f"{real}\0{st.st_dev}\0{st.st_ino}\0{st.st_size}\0{st.st_mtime_ns}\0{st.st_ctime_ns}"
+
+
+def _memo_digest(path: Path, memo: Path) -> tuple[int, str]:
+    """``_digest`` of ``path``, remembered in ``memo`` by the file's stat identity.
+
+    A cached re-report of a campaign would otherwise read and hash every log (1.9 GB for the
+    full campaign: seconds of CPU) only to find the tables it cached. The memo is a cache: any
+    problem with it (unreadable, damaged, unwritable) costs a re-hash, never a wrong answer.
+    """
+    identity = _stat_identity(path)
+    if identity is None:
+        return _digest(path)
+    entry = memo / hashlib.sha256(identity.encode("utf-8", "surrogateescape")).hexdigest()
+    try:
+        size_text, sha = entry.read_text(encoding="ascii").split()
+        size = int(size_text)
+        if size > 0 and len(sha) == 64 and all(c in "0123456789abcdef" for c in sha):
+            return size, sha
+    except (OSError, ValueError, UnicodeDecodeError):
+        pass
+    size, sha = _digest(path)
+    if _stat_identity(path) == identity:  # not changed while being read
+        try:
+            memo.mkdir(parents=True, exist_ok=True)
+            tmp = entry.with_name(f".{entry.name}.{os.getpid()}")
+            tmp.write_text(f"{size} {sha}\n", encoding="ascii")
+            os.replace(tmp, entry)
+        except OSError:
+            pass  # an unwritable cache: the next run hashes again
+    return size, sha
 
 
 class _Hashing:
@@ -788,7 +837,9 @@ def load_flightlog(
         hashing = _Hashing([path for path, _fmt in located])
         sources = [Source(path=p, format=f, size=0, sha256="") for p, f in located]
     else:
-        sources = [_source(p) for p in path_list]
+        base = cache_dir if cache_dir is not None else default_cache_dir()
+        memo = base / DIGEST_MEMO if use_cache else None
+        sources = [_source(p, memo) for p in path_list]
     _check_companions(sources)
     entry: Path | None = None
     damaged: str | None = None
