@@ -229,6 +229,13 @@ def _group_codes(values: npt.NDArray[np.generic]) -> npt.NDArray[np.int64]:
         keys = values[present]
         if keys.dtype == object:
             keys = keys.astype(str)
+        elif keys.dtype.kind in "iuf":
+            low, high = keys.min(), keys.max()
+            # Small whole numbers (rotor 1..6): their offset is the code, no sort needed; the
+            # codes differ from np.unique's by gaps only, which keep their order.
+            if high - low < 64 and np.array_equal(keys, np.floor(keys)):
+                codes[present] = (keys - low).astype(np.int64)
+                return codes
         codes[present] = np.unique(keys, return_inverse=True)[1].reshape(-1)
     return codes
 
@@ -237,6 +244,9 @@ def _groups(codes: npt.NDArray[np.int64]) -> list[npt.NDArray[np.intp]]:
     """Row indices of each group (codes ≥ 0), in code order, rows in table order."""
     if not len(codes):
         return []
+    top = int(codes.max())
+    if top < 64:  # a few groups (six rotors): one comparison pass each beats a stable sort
+        return [rows for k in range(top + 1) if len(rows := np.flatnonzero(codes == k))]
     order = np.argsort(codes, kind="stable")
     sorted_codes = codes[order]
     starts = np.flatnonzero(np.diff(sorted_codes, prepend=sorted_codes[0] - 1))
@@ -275,13 +285,15 @@ def _nan_rows(frame: Columns) -> tuple[Columns, int]:
     replaced: dict[str, npt.NDArray[np.float64]] = {}
     for c in numeric:
         values = frame[c]
+        finite = np.isfinite(values)
+        if finite.all():
+            continue  # most columns: one pass, nothing to do
         infinite = np.isinf(values)
         if infinite.any():
             values = np.where(infinite, np.nan, values).astype(values.dtype)
             replaced[c] = values
-        bad = np.isnan(values)
-        if not bad.all():
-            bad_rows |= bad
+        if finite.any():  # a column NaN throughout is a signal the source lacks, not bad rows
+            bad_rows |= ~finite
     if replaced:
         frame = frame.copy()
         for c, values in replaced.items():

@@ -235,6 +235,14 @@ class CampaignMetrics:
         frame = pd.DataFrame(rows, columns=WINDOW_COLUMNS)
         return frame.astype({"run": "int64", "t_start": "float64", "t_end": "float64"})
 
+    def run_records(self) -> list[dict[str, Any]]:
+        """Per run, in case then run order: identity, windows, counts, rise time (JSON-ready)."""
+        return [
+            {"experiment": r.run.experiment, "controller": r.run.controller,
+             "condition": r.run.condition, **_run_record(r)}
+            for r in self.runs
+        ]  # fmt: skip
+
     def compare(
         self, *, confidence: float = 0.95, n_boot: int = 10_000, seed: int = 0
     ) -> pd.DataFrame:

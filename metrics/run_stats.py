@@ -34,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from fahex_analysis.asof import asof_index
 from fahex_analysis.errors import ConfigError, EmptyWindowError
 from fahex_analysis.flightlog import CONDITIONS, CONTROLLERS, EXPERIMENTS, FlightLog, RunId
 from fahex_analysis.metrics.signals import (
@@ -255,7 +256,7 @@ def roll_rise_steps(
             continue
         later = change_times[change_times > step.t]
         t_stop = min(float(later[0]), window.t_end) if later.size else window.t_end
-        i_at = int(np.searchsorted(t, step.t, side="right")) - 1
+        i_at = int(asof_index(t, step.t))  # docs/metrics.md#asof
         # As-of the step (no look-ahead); when no sample precedes it, the first one after.
         r0 = float(roll[max(i_at, 0)])
         span = (t >= step.t) & (t <= t_stop)

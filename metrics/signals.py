@@ -13,7 +13,7 @@ Conventions (pinned by ``tests/test_metrics.py``):
   ``e_lon = √(e_roll² + e_pitch²)``. Because the error is taken on rotations, ``q`` and ``−q`` and
   yaw 370° vs 10° give zero error.
 - The reference at a pose sample is the controller's latest reference at or before it
-  (``pandas.merge_asof``, direction backward, no interpolation): no look-ahead across a step.
+  (``fahex_analysis.asof``, replay's rule too; no interpolation): no look-ahead across a step.
 - Samples with a non-finite value or a zero-norm quaternion (pose or reference), and pose samples
   before the first controller tick (no reference yet), are *invalid*: their signals are NaN and
   ``valid`` is False. Windows count them (``n_nan``) and exclude them from statistics.
@@ -32,6 +32,7 @@ import numpy.typing as npt
 import pandas as pd
 from scipy.spatial.transform import Rotation
 
+from fahex_analysis.asof import asof_index
 from fahex_analysis.errors import MissingSignalError
 from fahex_analysis.flightlog import FlightLog
 
@@ -230,23 +231,13 @@ def error_signals(log: FlightLog) -> ErrorSignals:
     t_pose = pose_arr[:, 0]
     finite_t = np.isfinite(t_pose)
     n = t_pose.shape[0]
-    # As-of join on the row index only (the values are gathered with numpy afterwards);
-    # merge_asof refuses NaN keys, so NaN-stamped pose rows stay invalid with no reference.
-    joined = pd.merge_asof(
-        pd.DataFrame({"t": t_pose[finite_t]}),
-        pd.DataFrame(
-            {"t_ref": ref_arr[:, 0], "row": np.arange(ref_arr.shape[0], dtype=np.float64)}
-        ),
-        left_on="t",
-        right_on="t_ref",
-        direction="backward",
-        allow_exact_matches=True,
-    )
-    row = joined["row"].to_numpy(dtype=np.float64)
+    # The pipeline's one as-of rule (docs/metrics.md#asof) on the row index; the values are
+    # gathered with numpy afterwards. NaN-stamped pose rows stay invalid with no reference.
+    row = asof_index(ref_arr[:, 0], t_pose[finite_t])
     has_ref = np.zeros(n, dtype=np.bool_)
-    has_ref[finite_t] = np.isfinite(row)
+    has_ref[finite_t] = row >= 0
     ref = np.full((n, 7), np.nan)
-    ref[has_ref] = ref_arr[row[np.isfinite(row)].astype(np.int64), 1:]
+    ref[has_ref] = ref_arr[row[row >= 0], 1:]
 
     p = pose_arr[:, 1:4]
     q = pose_arr[:, 4:8]

@@ -2,9 +2,10 @@
 
 At tick t_k the controller uses the latest sample at or before t_k of each input group (EKF
 ``state``, ``imu``, ``esc`` pivoted to one column per rotor, ``setpoint``), plus what the
-controller table logged at the tick itself (injected noise, reference). The as-of join is
-``np.searchsorted(t, t_k + TIME_TOL_S, side="right") - 1``: the tolerance only absorbs float
-round-off of stamps equal to the tick (far below any sample period), so there is no look-ahead.
+controller table logged at the tick itself (injected noise, reference). The as-of join is the
+pipeline's one rule, ``fahex_analysis.asof`` (docs/metrics.md#asof): the latest sample stamped at or
+before t_k within 0.5 ns of float rounding, so there is no look-ahead. The ESC table becomes one
+column per rotor by ``fahex_analysis.esc_layout`` (docs/control.md#esc-layout).
 """
 
 from __future__ import annotations
@@ -16,15 +17,19 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from fahex_analysis.asof import ASOF_TOL_S, same_stamp
+from fahex_analysis.asof import asof_index as asof_index
 from fahex_analysis.control import ControllerInputs
 from fahex_analysis.control.reference import Reference
 from fahex_analysis.errors import ConfigError, MissingSignalError
+from fahex_analysis.esc_layout import esc_wide as esc_blocks
+from fahex_analysis.esc_layout import hold_per_rotor
 from fahex_analysis.flightlog import FlightLog
 from fahex_analysis.vehicle import N_ROTORS
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.intp]
-TIME_TOL_S = 1e-6
+TIME_TOL_S = ASOF_TOL_S  # the as-of rule's tolerance [s] (fahex_analysis.asof)
 
 InputGroup = Literal["state", "imu", "esc", "setpoint", "reference", "noise"]
 INPUT_GROUPS: tuple[InputGroup, ...] = ("state", "imu", "esc", "setpoint", "reference", "noise")
@@ -73,11 +78,6 @@ def _sorted_times(frame: pd.DataFrame) -> tuple[Array, IntArray]:
     return t[order], order.astype(np.intp)
 
 
-def asof_index(t_samples: Array, t_ticks: Array) -> IntArray:
-    """Index of the latest sample at or before each tick (−1 when none); sorted t_samples."""
-    return (np.searchsorted(t_samples, t_ticks + TIME_TOL_S, side="right") - 1).astype(np.intp)
-
-
 @dataclass(frozen=True)
 class GroupSamples:
     """One input group as sorted samples: times (N,), values (N, k), column names."""
@@ -98,42 +98,28 @@ def _group(frame: pd.DataFrame, columns: tuple[str, ...]) -> GroupSamples:
     return GroupSamples(t, values, columns)
 
 
-def _regular_esc(frame: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-    """(t, speeds (N, 6)) when the long table is every rotor 1..6 once per stamp, in time order
-    (what the lab's message and the simulator give) — a reshape instead of a pivot; else None."""
-    n = len(frame)
-    if n == 0 or n % N_ROTORS:
-        return None
-    rotor = frame["rotor"].to_numpy()
-    t = frame["t"].to_numpy(dtype=np.float64).reshape(-1, N_ROTORS)
-    speed = frame["speed"].to_numpy(dtype=np.float64).reshape(-1, N_ROTORS)
-    expected = np.arange(1, N_ROTORS + 1)
-    if not (rotor.reshape(-1, N_ROTORS) == expected).all():
-        return None
-    if not ((t == t[:, :1]).all() and (np.diff(t[:, 0]) > 0).all()):
-        return None
-    return t[:, 0].copy(), speed
-
-
 def esc_wide(flightlog: FlightLog) -> GroupSamples:
-    """ESC telemetry pivoted to rotor speeds [rad/s] per stamp, (N, 6); gaps held per rotor."""
+    """ESC rotor speeds [rad/s] per stamp, (N, 6), each rotor's latest sample held over gaps.
+
+    The layout change is ``esc_layout.esc_wide`` (rows at the stamps present, NaN where a rotor
+    lacks one); a gap means that rotor's latest sample is still the one in use
+    (``esc_layout.hold_per_rotor``).
+    """
     frame = _require(flightlog, "esc", ("rotor", "speed"))
-    rotors = set(pd.unique(frame["rotor"]).tolist())
-    absent = [r for r in range(1, N_ROTORS + 1) if r not in rotors]
+    rotor = frame["rotor"].to_numpy(dtype=np.float64)
+    present = set(np.unique(rotor[np.isfinite(rotor)]).tolist())
+    absent = [r for r in range(1, N_ROTORS + 1) if r not in present]
     if absent:
         raise MissingSignalError(
-            log_label(flightlog), f"esc rotor {absent[0]}", [f"rotor {r}" for r in sorted(rotors)]
+            log_label(flightlog),
+            f"esc rotor {absent[0]}",
+            [f"rotor {r:g}" for r in sorted(present)],
         )
     cols = tuple(f"speed_{r}" for r in range(1, N_ROTORS + 1))
-    regular = _regular_esc(frame)
-    if regular is not None:
-        return GroupSamples(regular[0], regular[1], cols)
-    wide = frame.pivot_table(index="t", columns="rotor", values="speed", aggfunc="last")
-    # A stamp that lacks some rotor means that rotor's latest sample is still the one in use.
-    wide = wide.reindex(columns=range(1, N_ROTORS + 1)).sort_index().ffill().bfill()
-    return GroupSamples(
-        wide.index.to_numpy(dtype=np.float64), wide.to_numpy(dtype=np.float64), cols
+    t, blocks = esc_blocks(
+        frame["t"].to_numpy(dtype=np.float64), rotor, {"speed": frame["speed"].to_numpy()}
     )
+    return GroupSamples(np.asarray(t, dtype=np.float64), hold_per_rotor(blocks["speed"]), cols)
 
 
 REPLAY_TABLES = ("state", "imu", "esc", "setpoint")
@@ -250,7 +236,7 @@ def inputs_at(samples: LogSamples, t: Array) -> TickInputs:
         i_noise = asof_index(ctrl_t, t)
         vals = samples.controller[list(NOISE_COLUMNS)].to_numpy(dtype=np.float64)
         # Noise belongs to its own tick: a resampled grid gets none between logged ticks.
-        exact = (i_noise >= 0) & (np.abs(ctrl_t[np.maximum(i_noise, 0)] - t) <= TIME_TOL_S)
+        exact = (i_noise >= 0) & same_stamp(ctrl_t[np.maximum(i_noise, 0)], t)
         noise = np.where(exact[:, None], np.nan_to_num(vals[np.maximum(i_noise, 0)]), 0.0)
     else:
         i_noise = np.full(len(t), -1, dtype=np.intp)

@@ -48,6 +48,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from fahex_analysis.errors import ConfigError, EmptyWindowError
+from fahex_analysis.esc_layout import esc_wide
 from fahex_analysis.flightlog import FlightLog, RunId
 from fahex_analysis.metrics.signals import ErrorSignals, error_signals
 from fahex_analysis.report.decimate import minmax_decimate
@@ -185,14 +186,14 @@ def run_series_from_flightlog(
         esc = esc[esc["t"] >= t_start_s]
     if t_end_s is not None:
         esc = esc[esc["t"] <= t_end_s]
-    if esc.empty:
-        t_rotor = np.zeros(0, dtype=np.float64)
-        speeds = np.zeros((0, 6), dtype=np.float64)
-    else:
-        wide = esc.pivot_table(index="t", columns="rotor", values="speed", aggfunc="last")
-        wide = wide.reindex(columns=[1, 2, 3, 4, 5, 6]).sort_index()
-        t_rotor = wide.index.to_numpy(dtype=np.float64)
-        speeds = wide.to_numpy(dtype=np.float64)
+    # One row per ESC stamp, NaN where a rotor lacks a sample: drawn as a gap (no fill).
+    stamps, blocks = esc_wide(
+        esc["t"].to_numpy(dtype=np.float64),
+        esc["rotor"].to_numpy(dtype=np.float64),
+        {"speed": esc["speed"].to_numpy(dtype=np.float64)},
+    )
+    t_rotor = np.asarray(stamps, dtype=np.float64)
+    speeds = blocks["speed"]
     return RunSeries(
         run=log.run,
         t_s=np.ascontiguousarray(sig.t[keep]),

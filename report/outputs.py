@@ -86,6 +86,7 @@ class ReportOptions:
     latex_timeout_s: float = 300.0
     png_dpi: int = figs.PNG_DPI
     exp4_figure_condition: str = "50hz"
+    figure_jobs: int = 1  # figures saved in parallel by this many forked processes (see below)
 
 
 @dataclass(frozen=True)
@@ -327,12 +328,51 @@ def _write_figures(
             raise ConfigError(f"figure name {name!r} is already used by a paper figure")
         fig, caption = item if isinstance(item, ExtraFigure) else (item, name)
         items.append((name, fig, caption))
-    out = []
-    for stem, fig, caption in items:
-        pdf, png = figs.save_figure(fig, directory, stem, dpi=options.png_dpi)
-        width = float(fig.get_size_inches()[0])
-        out.append(_FigureOut(stem, caption, width, pdf, png))
-    return out
+    saved = _save_all([(stem, fig) for stem, fig, _ in items], directory, options)
+    return [
+        _FigureOut(stem, caption, float(fig.get_size_inches()[0]), pdf, png)
+        for (stem, fig, caption), (pdf, png) in zip(items, saved, strict=True)
+    ]
+
+
+# The figures a forked saver process inherits from the report process (set only around the fork).
+_TO_SAVE: list[tuple[str, Figure]] = []
+
+
+def _save_one(index: int, directory: Path, dpi: int) -> tuple[Path, Path]:
+    stem, fig = _TO_SAVE[index]
+    return figs.save_figure(fig, directory, stem, dpi=dpi)
+
+
+def _save_all(
+    items: Sequence[tuple[str, Figure]], directory: Path, options: ReportOptions
+) -> list[tuple[Path, Path]]:
+    """``save_figure`` of every figure: in ``options.figure_jobs`` forked processes if > 1.
+
+    Saving (layout, text, font subsets, PNG and PDF encoding) is matplotlib's single-threaded
+    work of 1–3 s per figure; the figures are independent files, so forked children (which
+    inherit the drawn Figures, nothing is pickled) save them side by side. Each file is the one
+    a serial save writes (``tests/test_report_outputs.py``). Serial where ``fork`` is not the
+    platform's safe default (macOS, Windows) or for one figure.
+    """
+    import sys
+
+    jobs = min(options.figure_jobs, len(items))
+    if jobs <= 1 or not sys.platform.startswith("linux"):
+        return [figs.save_figure(fig, directory, stem, dpi=options.png_dpi) for stem, fig in items]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    _TO_SAVE[:] = items
+    try:
+        context = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+            futures = [
+                pool.submit(_save_one, i, directory, options.png_dpi) for i in range(len(items))
+            ]
+            return [f.result() for f in futures]
+    finally:
+        _TO_SAVE.clear()
 
 
 # --- report.tex / index.html / report.pdf -------------------------------------------------------

@@ -1,10 +1,15 @@
 """The product's main job: logs → ingest (cached) → metrics → report folder.
 
-``analyse_log`` is the per-run work (ingest, error signals, per-run metrics); it runs in worker
-processes. ``build_report`` groups the results by case, picks the representative run of each case
-(the run whose mean position error is closest to the case median, ties to the lowest run index),
-makes the figure series of those runs only (from the cache) and writes the report atomically.
-Both record their stages' wall times (``LogAnalysis.timings``, ``ReportBuild.timings``).
+``analyse_log`` is the per-run work (ingest, error signals, per-run metrics and, when a report
+is written, the run's figure inputs: series and replay results, ``FigureData``); it runs through
+``fahex_analysis.executor.per_log`` on any ``concurrent.futures.Executor`` (a process pool, a
+Dask cluster) or here. ``analyse_logs`` spools each run's figure inputs to a temporary folder as
+it arrives, so the parent's memory does not grow with them. ``build_report`` groups the results
+by case, picks the representative run of each case (the run whose mean position error is
+closest to the case median, ties to the lowest run index), reads those runs' figure inputs back
+and writes the report atomically: no log is loaded or replayed twice. ``campaign_numbers`` is
+the numbers alone (``--check``), computed once and handed to ``build_report``. Both record their
+stages' wall times (``LogAnalysis.timings``, ``ReportBuild.timings``).
 
 Each output asks only for the tables it uses: the tracking metrics and their figures need pose
 and the controller's reference; the replay-based outputs (residuals, windows detected from the
@@ -18,9 +23,10 @@ the all-or-nothing ingest.
 
 from __future__ import annotations
 
+import pickle
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -29,13 +35,21 @@ import pandas as pd
 
 import fahex_analysis
 from fahex_analysis.errors import ConfigError, FahexError, MissingSignalError
+from fahex_analysis.executor import open_executor, per_log
 from fahex_analysis.flightlog import FlightLog, RunId
+from fahex_analysis.identity import run_id_from_name
 from fahex_analysis.ingest.load import group_by_run, load_flightlog
 from fahex_analysis.ingest.topics import TopicMap
 from fahex_analysis.metrics import CampaignMetrics, RunMetrics, error_signals, run_metrics
 from fahex_analysis.metrics.signals import ErrorSignals, log_label
 from fahex_analysis.metrics.windows import Window as MetricWindow
-from fahex_analysis.replay import detect_windows, disturbance_wrench, replay, residual_report
+from fahex_analysis.replay import (
+    ReplayResult,
+    detect_windows,
+    disturbance_wrench,
+    replay,
+    residual_report,
+)
 from fahex_analysis.replay.inputs import REPLAY_TABLES
 from fahex_analysis.report.definitions import REPRESENTATIVE_RUN_RULE
 from fahex_analysis.report.figures import (
@@ -97,13 +111,74 @@ def replay_blocker(log: FlightLog) -> str | None:
     return None
 
 
+_W_CMD = ["t", *(f"w_cmd_{i}" for i in range(1, 7))]
+
+
+class FigureData(NamedTuple):
+    """What the figures need of one run, made where its log was analysed (picklable).
+
+    ``series``: the figure series over the evaluation window (None: not made). ``replayed``:
+    the replay figures' inputs were asked for; then either ``blocker`` (why the log cannot be
+    replayed), or ``logged`` / ``recomputed`` (t, w_cmd_1..6 [rad/s]: the replay_residual
+    figure; None with ``errors["replay_residual"]`` when the replay failed) and, for exp2,
+    ``wrench`` (the disturbance wrench frame, or ``errors["disturbance_exp2"]``).
+    """
+
+    series: RunSeries | None
+    replayed: bool = False
+    blocker: str | None = None
+    logged: pd.DataFrame | None = None
+    recomputed: pd.DataFrame | None = None
+    wrench: pd.DataFrame | None = None
+    errors: dict[str, str] | None = None  # figure name → one-line FahexError text
+
+
+def figure_data(
+    log: FlightLog,
+    run: RunId,
+    series: RunSeries | None,
+    flown: ReplayResult | None = None,
+    *,
+    replay_figures: bool = False,
+) -> FigureData:
+    """``log``'s figure inputs: ``series`` and (``replay_figures``) the replay figures' frames.
+
+    ``flown``: the replay of the flown controller when the analysis made one already (it is
+    not replayed again). A replay or wrench failure (FahexError) is kept as text, not raised:
+    the figure is left out with a warning, the rest of the report does not depend on it.
+    """
+    if not replay_figures:
+        return FigureData(series)
+    blocker = replay_blocker(log)
+    if blocker is not None:
+        return FigureData(series, True, blocker)
+    errors: dict[str, str] = {}
+    if flown is None:
+        try:
+            flown = replay(log, controller=run.controller)
+        except FahexError as exc:
+            errors = {"replay_residual": str(exc), "disturbance_exp2": str(exc)}
+            return FigureData(series, True, errors=errors)
+    recomputed = flown.get(run.controller).to_pandas(flown.t)
+    logged = log.controller[_W_CMD]
+    wrench = None
+    if run.experiment == "exp2":
+        try:
+            wrench = disturbance_wrench(flown, calibrate=True).to_pandas()
+        except FahexError as exc:
+            errors["disturbance_exp2"] = str(exc)
+    return FigureData(series, True, None, logged, recomputed[_W_CMD], wrench, errors)
+
+
 @dataclass(frozen=True)
 class LogAnalysis:
     """What one run contributes to a report."""
 
     run: RunId
     metrics: RunMetrics
-    series: RunSeries | None  # None: made by build_report if the run is drawn (cached runs)
+    # The run's figure inputs: in memory, spooled to a file by ``analyse_logs`` (read back
+    # only if the run is drawn), or None (made by build_report from the log, if drawn).
+    figures: FigureData | Path | None
     windows: tuple[Window, ...]
     log_hashes: dict[str, str]  # file name → sha256
     warnings: tuple[str, ...]
@@ -112,6 +187,11 @@ class LogAnalysis:
     detected: tuple[tuple[str, float, float], ...] = ()  # windows found by replay, not events
     timings: dict[str, float] = field(default_factory=dict)  # stage → wall seconds
     skipped: tuple[SkippedOutput, ...] = ()  # outputs this run's log cannot give
+
+    @property
+    def series(self) -> RunSeries | None:
+        """The figure series when they are in memory (not spooled), else None."""
+        return self.figures.series if isinstance(self.figures, FigureData) else None
 
 
 @dataclass
@@ -147,6 +227,7 @@ def analyse_flightlog(
     *,
     residuals: bool = False,
     series: bool = True,
+    replay_figures: bool = False,
 ) -> LogAnalysis:
     """Per-run metrics, plotted series, shading windows and (``residuals``) replay residuals.
 
@@ -155,7 +236,8 @@ def analyse_flightlog(
     only when needed: for ``residuals`` or for such a detection; a log that cannot be replayed
     (``replay_blocker``) gets its metrics and names those outputs in ``LogAnalysis.skipped``.
     ``series=False`` leaves the figure series to ``build_report``, which makes them for the
-    drawn runs only.
+    drawn runs only. ``replay_figures``: also the replay figures' inputs (``figure_data``),
+    from the replay already made when there is one.
     """
     missing = [name for name in METRIC_TABLES if name not in log.tables]
     if missing:  # before the identity: a foreign log learns what it lacks, not only its name
@@ -182,6 +264,7 @@ def analyse_flightlog(
         wanted.append(f"{'load' if run.experiment == 'exp2' else 'gust'} windows from replay")
     # The condition first: a cached log then reads the wide controller table only if replayed.
     blocker = replay_blocker(log) if wanted else None
+    flown: ReplayResult | None = None
     if blocker is not None:
         skipped.extend(SkippedOutput(run.stem, output, blocker) for output in wanted)
     elif wanted:
@@ -202,11 +285,16 @@ def analyse_flightlog(
     start = time.perf_counter()
     plotted = _series(log, metrics, signals) if series else None
     timings["series"] = time.perf_counter() - start
+    figures = None
+    if series:
+        start = time.perf_counter()
+        figures = figure_data(log, run, plotted, flown, replay_figures=replay_figures)
+        timings["figure_replay"] = time.perf_counter() - start
     windows = _shading((*metrics.steps, *metrics.loads, *metrics.gusts))
     return LogAnalysis(
         run,
         metrics,
-        plotted,
+        figures,
         windows,
         log_hashes,
         tuple(log.provenance.warnings),
@@ -233,13 +321,17 @@ def analyse_log(
     *,
     topic_map: TopicMap | None = None,
     required: Sequence[str] = (),
+    figures: bool = False,
+    replay_figures: bool = False,
 ) -> LogAnalysis:
     """Ingest one run's files (cached; or a saved FlightLog folder) and analyse it.
 
     ``required``: tables whose absence refuses the run (``--strict``: ``REQUIRED_TABLES``);
-    by default the run gives what its tables allow. With the cache, the figure series are left
-    to ``build_report`` (only a few runs are drawn, and it reads them back from the cache);
-    without, they are made here from the log in hand.
+    by default the run gives what its tables allow. ``figures``: make the run's figure inputs
+    here, from the log in hand (a report is written; the run may be drawn), with the replay
+    figures' inputs when ``replay_figures``. Without ``figures`` and with the cache, they are
+    left to ``build_report`` (which reads the drawn runs back); without the cache, the series
+    are made here.
     """
     start = time.perf_counter()
     log = load_flightlog(
@@ -251,7 +343,14 @@ def analyse_log(
     )
     read_s = time.perf_counter() - start
     hashes = {Path(str(s["path"])).name: str(s["sha256"]) for s in log.provenance.sources}
-    analysis = analyse_flightlog(log, hashes, paths, residuals=residuals, series=not use_cache)
+    analysis = analyse_flightlog(
+        log,
+        hashes,
+        paths,
+        residuals=residuals,
+        series=figures or not use_cache,
+        replay_figures=figures and replay_figures,
+    )
     # Tables of a cached log are read on first use, so "read" here is the hashing, the cache
     # lookup and the provenance; the Parquet reads fall in the stages that ask for them.
     analysis.timings["read"] = read_s
@@ -275,6 +374,8 @@ class _Work(NamedTuple):
     residuals: bool
     topic_map: TopicMap | None
     required: tuple[str, ...]
+    figures: bool = False  # make the figure inputs (a report is written)
+    replay_figures: bool = False  # and the replay figures' (the run may be drawn with them)
 
 
 def _analyse_star(work: _Work) -> LogAnalysis | LogFailure:
@@ -288,12 +389,35 @@ def _analyse_star(work: _Work) -> LogAnalysis | LogFailure:
             work.residuals,
             topic_map=work.topic_map,
             required=work.required,
+            figures=work.figures,
+            replay_figures=work.replay_figures,
         )
     except FahexError as exc:
         message = str(exc)
         if not any(p.name in message for p in work.paths):  # a stage's error names no file
             message = f"{', '.join(str(p) for p in work.paths)}: {message}"
         return LogFailure(work.paths, message)
+
+
+def _replay_hints(groups: Sequence[tuple[Path, ...]]) -> list[bool]:
+    """Per run: may it be drawn in a replay figure? Guessed from its file name.
+
+    The replay figures show the representative run of the first case (in sorted order) and
+    one of exp2; a run is replayed for them by its worker when its name puts it in one of
+    those cases. With a run not named like one (identity from metadata or a manifest), every
+    run is. A wrong guess costs a reload of that run's log in ``build_report``, not a figure.
+    """
+    cases: list[tuple[str, str, str] | None] = []
+    for group in groups:
+        try:
+            run = run_id_from_name(group[0])
+        except FahexError:  # a malformed name: the worker reports it
+            run = None
+        cases.append(None if run is None else run.case)
+    if any(c is None for c in cases):
+        return [True] * len(groups)
+    first = min(c for c in cases if c is not None) if cases else None
+    return [c is not None and (c == first or c[0] == "exp2") for c in cases]
 
 
 def analyse_logs(
@@ -306,19 +430,30 @@ def analyse_logs(
     on_done: Callable[[LogAnalysis | LogFailure], None] | None = None,
     topic_map: TopicMap | None = None,
     required: Sequence[str] = (),
+    executor: Executor | None = None,
+    figures: bool = False,
+    spool: Path | None = None,
 ) -> tuple[list[LogAnalysis], list[LogFailure]]:
-    """Analyse every run of ``paths`` (grouped by folder and stem), in parallel when ``jobs`` > 1.
+    """Analyse every run of ``paths`` (grouped by folder and stem) on ``executor``.
 
     ``paths`` may hold log files, ROS 2 bag folders and saved FlightLog folders. Returns the
     analyses and the runs that failed (FahexError: broken log, no pose or reference, empty
     window), so one bad file does not cost the report of the others. Same-named runs from
     different folders are distinct flights: see ``_distinct_runs``. ``required``: see
-    ``analyse_log``.
+    ``analyse_log``. ``executor``: any ``concurrent.futures.Executor`` (a Dask client's);
+    without one, ``jobs`` > 1 worker processes, or this process. ``figures``: each worker also
+    makes its run's figure inputs (``FigureData``; a report is written), and with ``spool`` (a
+    folder) they are written there as each result arrives, so the parent keeps a file name,
+    not the arrays, per run.
     """
     groups = [tuple(g) for g in group_by_run(paths).values()]
     if not groups:
         raise ConfigError("no logs given")
-    work = [_Work(g, cache_dir, use_cache, residuals, topic_map, tuple(required)) for g in groups]
+    hints = _replay_hints(groups) if figures else [False] * len(groups)
+    work = [
+        _Work(g, cache_dir, use_cache, residuals, topic_map, tuple(required), figures, hint)
+        for g, hint in zip(groups, hints, strict=True)
+    ]
     results: list[LogAnalysis] = []
     failures: list[LogFailure] = []
 
@@ -326,16 +461,20 @@ def analyse_logs(
         if isinstance(result, LogFailure):
             failures.append(result)
         else:
+            if spool is not None and isinstance(result.figures, FigureData):
+                path = spool / f"{len(results):06d}.pickle"
+                path.write_bytes(pickle.dumps(result.figures, protocol=pickle.HIGHEST_PROTOCOL))
+                result = replace(result, figures=path)
             results.append(result)
         if on_done is not None:
             on_done(result)
 
-    if jobs <= 1:
-        for item in work:
-            take(_analyse_star(item))
+    if executor is not None:
+        for result in per_log(_analyse_star, work, executor):
+            take(result)
     else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for result in pool.map(_analyse_star, work):
+        with open_executor(jobs if len(work) > 1 else 1) as pool:
+            for result in per_log(_analyse_star, work, pool):
                 take(result)
     return _distinct_runs(results), failures
 
@@ -348,8 +487,7 @@ def _renumbered(analysis: LogAnalysis, run: RunId, warning: str) -> LogAnalysis:
     return replace(
         analysis,
         run=run,
-        metrics=replace(analysis.metrics, run=run),
-        series=None if analysis.series is None else analysis.series._replace(run=run),
+        metrics=replace(analysis.metrics, run=run),  # spooled series: renamed when read
         warnings=(*analysis.warnings, warning),
     )
 
@@ -410,6 +548,21 @@ def _log_key(analysis: LogAnalysis, name: str, counts: dict[str, int]) -> str:
     return str(given) if given is not None else str(Path(*analysis.paths[:1]).parent / name)
 
 
+def campaign_numbers(analyses: Sequence[LogAnalysis]) -> ReportBuild:
+    """The campaign's numbers (no report folder): statistics, metrics frame, log hashes.
+
+    Computed once: ``build_report(..., numbers=…)`` writes the report from them.
+    """
+    runs = sorted(analyses, key=lambda a: a.run)
+    campaign = CampaignMetrics.from_runs([a.metrics for a in runs])
+    log_hashes: dict[str, str] = {}
+    for a in runs:
+        log_hashes.update(a.log_hashes)
+    warnings = [f"{a.run.stem}: {w}" for a in runs for w in a.warnings]
+    skipped = [s for a in runs for s in a.skipped]
+    return ReportBuild(None, campaign.to_pandas(), campaign, log_hashes, warnings, skipped=skipped)
+
+
 def build_report(
     analyses: Sequence[LogAnalysis],
     out_dir: Path | None,
@@ -421,24 +574,24 @@ def build_report(
     before_swap: Callable[[], None] | None = None,
     topic_map: TopicMap | None = None,
     failures: Sequence[LogFailure] = (),
+    numbers: ReportBuild | None = None,
 ) -> ReportBuild:
     """Campaign statistics of ``analyses`` and, when ``out_dir`` is given, the report folder.
 
-    ``before_swap``: passed to ``write_report`` (runs when the report is staged, before it
-    replaces the previous one; when it raises, the previous report stays). ``failures``: the
-    runs that could not be analysed, listed in index.html beside the skipped outputs.
-    ``ReportBuild.skipped`` lists every output not made (each run's, then the figures').
+    ``numbers``: ``campaign_numbers(analyses)`` when already computed (``--check``), not
+    computed again. ``before_swap``: passed to ``write_report`` (runs when the report is
+    staged, before it replaces the previous one; when it raises, the previous report stays).
+    ``failures``: the runs that could not be analysed, listed in index.html beside the skipped
+    outputs. ``ReportBuild.skipped`` lists every output not made (each run's, then the
+    figures'). The drawn runs' figure inputs come from their analyses (in memory or spooled);
+    only an analysis made without them (``figures=False``) has its log read again here.
     """
-    runs = sorted(analyses, key=lambda a: a.run)
-    campaign = CampaignMetrics.from_runs([a.metrics for a in runs])
-    metrics_df = campaign.to_pandas()
-    log_hashes: dict[str, str] = {}
-    for a in runs:
-        log_hashes.update(a.log_hashes)
-    warnings = [f"{a.run.stem}: {w}" for a in runs for w in a.warnings]
-    skipped = [s for a in runs for s in a.skipped]
+    base = numbers if numbers is not None else campaign_numbers(analyses)
     if out_dir is None:
-        return ReportBuild(None, metrics_df, campaign, log_hashes, warnings, skipped=skipped)
+        return base
+    campaign, metrics_df, log_hashes = base.campaign, base.metrics_df, base.log_hashes
+    warnings, skipped = list(base.warnings), list(base.skipped)  # copies: the figures' follow
+    runs = sorted(analyses, key=lambda a: a.run)
 
     by_case: dict[Case, list[LogAnalysis]] = {}
     for a in runs:
@@ -449,10 +602,12 @@ def build_report(
         representatives[case] = next(a for a in members if a.run.run == chosen)
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    series = {
-        case: _drawn_series(rep, cache_dir, use_cache, topic_map)
+    replayed = _replay_cases(representatives)
+    inputs = {
+        case: _figure_inputs(rep, case in replayed, cache_dir, use_cache, topic_map, series=True)
         for case, rep in representatives.items()
     }
+    series = {case: fd.series for case, fd in inputs.items() if fd.series is not None}
     timings["series"] = time.perf_counter() - start
     windows = {case: rep.windows for case, rep in representatives.items()}
     provenance = {
@@ -461,10 +616,18 @@ def build_report(
         "representative_run_rule": REPRESENTATIVE_RUN_RULE,
         **(extra_provenance or {}),
     }
-    comparisons = campaign.compare()
+    start = time.perf_counter()
+    comparisons = campaign.compare()  # once: metrics.json and the comparison table
+    timings["comparisons"] = time.perf_counter() - start
     start = time.perf_counter()
     extra = _replay_figures(
-        representatives, cache_dir, use_cache, warnings, skipped=skipped, topic_map=topic_map
+        representatives,
+        cache_dir,
+        use_cache,
+        warnings,
+        skipped=skipped,
+        topic_map=topic_map,
+        inputs=inputs,
     )
     timings["replay_figures"] = time.perf_counter() - start
     start = time.perf_counter()
@@ -475,17 +638,9 @@ def build_report(
         windows_by_case=windows,
         provenance=provenance,
         extra_figures=extra,
-        metrics_json_extra={
-            "campaign": campaign.to_json_dict(),
-            "comparisons": comparisons.to_dict(orient="records"),
-            "replay": {
-                a.run.stem: {"residual": a.residual, "detected_windows": list(a.detected)}
-                for a in runs
-                if a.residual is not None or a.detected
-            },
-            # What the inputs did not allow: one entry per output not made, with the reason.
-            "skipped_outputs": [s.record() for s in skipped],
-        },
+        metrics_json_extra=metrics_json_sections(
+            campaign, comparisons, runs, skipped, representatives
+        ),
         options=options,
         comparisons_df=comparisons,
         before_swap=before_swap,
@@ -499,16 +654,108 @@ def build_report(
     return ReportBuild(paths, metrics_df, campaign, log_hashes, warnings, timings, skipped)
 
 
-def _drawn_series(
-    rep: LogAnalysis, cache_dir: Path | None, use_cache: bool, topic_map: TopicMap | None = None
-) -> RunSeries:
-    """The figure series of a drawn run: made in the analysis, or now from its (cached) log."""
-    if rep.series is not None:
-        return rep.series
+# What metrics.json keeps of a comparison row: its key and the numbers only it has. GEO's and
+# INDI's values (and run counts) are the ``metrics`` rows of the same case and statistic.
+COMPARISON_KEYS = (
+    "experiment",
+    "condition",
+    "metric",
+    "statistic",
+    "diff",
+    "ci_low",
+    "ci_high",
+    "p_value",
+    "boot_low",
+    "boot_high",
+)
+
+COMPARISON_METHOD = {
+    "difference": "indi - geo of run-level values",
+    "confidence": 0.95,
+    "welch": "scipy.stats.ttest_ind(equal_var=False) confidence interval",
+    "bootstrap": "percentile, 10000 draws, numpy default_rng(0) per cell",
+    "definition": "docs/metrics.md#comparisons",
+}
+
+
+def metrics_json_sections(
+    campaign: CampaignMetrics,
+    comparisons: pd.DataFrame,
+    runs: Sequence[LogAnalysis],
+    skipped: Sequence[SkippedOutput],
+    representatives: dict[Case, LogAnalysis],
+) -> dict[str, Any]:
+    """The pipeline's sections of metrics.json (docs/report.md#metrics-json), each once.
+
+    Beside the standard keys (``metrics``: every statistic; ``definitions``; ``windows``: the
+    drawn runs' shading): ``runs`` (per run: evaluation window, sample and step counts, rise
+    time, step/load/gust windows; no statistic, those are the ``metrics`` rows),
+    ``drawn_runs`` (case → the representative run's stem), ``comparisons`` (per GEO vs INDI
+    cell: INDI − GEO and its intervals, ``COMPARISON_KEYS``; computed once) and
+    ``comparison_method``, ``replay`` and ``skipped_outputs``.
+    """
+    return {
+        "runs": campaign.run_records(),
+        "drawn_runs": {"/".join(c): rep.run.stem for c, rep in sorted(representatives.items())},
+        "comparisons": comparisons[list(COMPARISON_KEYS)].to_dict(orient="records"),
+        "comparison_method": COMPARISON_METHOD,
+        "replay": {
+            a.run.stem: {"residual": a.residual, "detected_windows": list(a.detected)}
+            for a in runs
+            if a.residual is not None or a.detected
+        },
+        # What the inputs did not allow: one entry per output not made, with the reason.
+        "skipped_outputs": [s.record() for s in skipped],
+    }
+
+
+def _replay_cases(representatives: dict[Case, Any]) -> set[Case]:
+    """The cases whose drawn run feeds a replay figure: the first (sorted) and one of exp2."""
+    cases = sorted(c for c, rep in representatives.items() if rep.paths)
+    if not cases:
+        return set()
+    out = {cases[0]}
+    exp2 = [c for c in cases if c[0] == "exp2"]
+    if exp2:
+        out.add(("exp2", "indi", "nominal") if ("exp2", "indi", "nominal") in exp2 else exp2[0])
+    return out
+
+
+def _figure_inputs(
+    rep: Any,
+    replayed: bool,
+    cache_dir: Path | None,
+    use_cache: bool,
+    topic_map: TopicMap | None,
+    *,
+    series: bool,
+) -> FigureData:
+    """A drawn run's figure inputs: from its analysis (memory or spool file), else its log.
+
+    The log is read again (from the cache or its saved folder) only when the analysis lacks
+    them: made without ``figures``, or its worker did not replay a run the figures need.
+    """
+    held = getattr(rep, "figures", None)
+    data = None
+    if isinstance(held, Path):
+        data = pickle.loads(held.read_bytes())  # our own spool file, written by analyse_logs
+    elif isinstance(held, FigureData):
+        data = held
+    if (
+        data is not None
+        and (data.series is not None or not series)
+        and (data.replayed or not replayed)
+    ):
+        if data.series is not None and data.series.run != rep.run:  # a renumbered run
+            data = data._replace(series=data.series._replace(run=rep.run))
+        return data
     if not rep.paths:
-        raise ValueError(f"{rep.run.stem}: an analysis without series needs its log paths")
+        raise ValueError(f"{rep.run.stem}: an analysis without figure inputs needs its log paths")
     log = _reload(rep, cache_dir, use_cache, topic_map)
-    return _series(log, rep.metrics)
+    plotted = data.series if data is not None else None
+    if plotted is None and series:
+        plotted = _series(log, rep.metrics)
+    return figure_data(log, rep.run, plotted, replay_figures=replayed)
 
 
 def _reload(
@@ -521,67 +768,68 @@ def _reload(
 
 
 def _replay_figures(
-    representatives: dict[Case, LogAnalysis],
+    representatives: dict[Case, Any],
     cache_dir: Path | None,
     use_cache: bool,
     warnings: list[str] | None = None,
     *,
     skipped: list[SkippedOutput] | None = None,
     topic_map: TopicMap | None = None,
+    inputs: dict[Case, FigureData] | None = None,
 ) -> dict[str, ExtraFigure]:
     """The replay residual of one representative run and exp2's disturbance wrench.
 
-    The per-run work keeps only summaries; the two plotted runs are replayed again here from
-    the (cached) ingest, which is cheaper than shipping every run's commands between processes.
-    A figure its run's data cannot give (a FahexError: no hover baseline, say) is left out with
-    a line naming the run in ``warnings``; the rest of the report does not depend on it. A run
-    that cannot be replayed at all (``replay_blocker``) leaves its figure out with a
-    ``SkippedOutput`` in ``skipped``.
+    ``inputs``: the drawn runs' figure inputs (``_figure_inputs``), made by the workers that
+    analysed them; a case missing there is read from its log. A figure its run's data cannot
+    give (a FahexError: no hover baseline, say) is left out with a line naming the run in
+    ``warnings``; the rest of the report does not depend on it. A run that cannot be replayed
+    at all (``replay_blocker``) leaves its figure out with a ``SkippedOutput`` in ``skipped``.
     """
     figures: dict[str, ExtraFigure] = {}
-    cases = sorted(c for c, rep in representatives.items() if rep.paths)
-    if not cases:
+    chosen = _replay_cases(representatives)
+    if not chosen:
         return figures
+    cases = sorted(c for c, rep in representatives.items() if rep.paths)
 
-    def blocked(run: RunId, log: FlightLog, figure: str) -> bool:
-        reason = replay_blocker(log)
-        if reason is not None and skipped is not None:
-            skipped.append(SkippedOutput(run.stem, f"figure {figure}", reason))
-        return reason is not None
+    def data_of(case: Case) -> FigureData:
+        if inputs is not None and case in inputs and inputs[case].replayed:
+            return inputs[case]
+        return _figure_inputs(
+            representatives[case], True, cache_dir, use_cache, topic_map, series=False
+        )
+
+    def usable(run: RunId, data: FigureData, figure: str) -> bool:
+        if data.blocker is not None:
+            if skipped is not None:
+                skipped.append(SkippedOutput(run.stem, f"figure {figure}", data.blocker))
+            return False
+        error = (data.errors or {}).get(figure)
+        if error is not None:
+            if warnings is not None:
+                warnings.append(f"{run.stem}: figure {figure} skipped: {error}")
+            return False
+        return True
 
     first = representatives[cases[0]]
-    log = _reload(first, cache_dir, use_cache, topic_map)
-    result = None
-    if not blocked(first.run, log, "replay_residual"):
-        try:
-            result = replay(log, controller=first.run.controller)
-        except FahexError as exc:
-            if warnings is not None:
-                warnings.append(f"{first.run.stem}: figure replay_residual skipped: {exc}")
-    if result is not None:
-        recomputed = result.get(first.run.controller).to_pandas(result.t)
-        logged = log.controller[["t", *[f"w_cmd_{i}" for i in range(1, 7)]]]
+    data = data_of(cases[0])
+    if (
+        usable(first.run, data, "replay_residual")
+        and data.logged is not None
+        and data.recomputed is not None
+    ):
         figures["replay_residual"] = ExtraFigure(
-            figure_replay_residual(logged, recomputed, title=first.run.stem),
+            figure_replay_residual(data.logged, data.recomputed, title=first.run.stem),
             f"Replay of {first.run.stem}: logged vs recomputed rotor commands "
             "(the controller that flew, recomputed open-loop from the logged inputs).",
         )
-    exp2 = [c for c in cases if c[0] == "exp2"]
+    exp2 = sorted(c for c in chosen if c[0] == "exp2")
     if exp2:
-        case = ("exp2", "indi", "nominal") if ("exp2", "indi", "nominal") in exp2 else exp2[0]
-        rep = representatives[case]
-        log = _reload(rep, cache_dir, use_cache, topic_map)
-        if not blocked(rep.run, log, "disturbance_exp2"):
-            try:
-                flown = replay(log, controller=rep.run.controller)
-                wrench = disturbance_wrench(flown, calibrate=True)
-            except FahexError as exc:
-                if warnings is not None:
-                    warnings.append(f"{rep.run.stem}: figure disturbance_exp2 skipped: {exc}")
-                return figures
+        rep = representatives[exp2[0]]
+        data = data_of(exp2[0])
+        if usable(rep.run, data, "disturbance_exp2") and data.wrench is not None:
             loads = [w for w in rep.windows if w[0] == "load"]
             figures["disturbance_exp2"] = ExtraFigure(
-                figure_disturbance(wrench.to_pandas(), loads, title=rep.run.stem),
+                figure_disturbance(data.wrench, loads, title=rep.run.stem),
                 f"Disturbance wrench estimated by replay (INDI's filtered measurements, c_f "
                 f"calibrated at hover) on {rep.run.stem}, against the known load "
                 "(4.905 N, 0.638 N·m); shaded: loaded window. The offset before the load is "

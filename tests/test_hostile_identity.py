@@ -208,7 +208,8 @@ def test_a_renamed_copy_is_identified_by_its_new_name_despite_the_cache(tmp_path
     )
     again = load_flightlog(copy, cache_dir=cache, required=())
     assert again.run == RunId("exp1", "indi", "nominal", 5)  # not the cached entry's identity
-    assert len(list(cache.iterdir())) == 1  # it was a cache hit
+    entries = [p for p in cache.iterdir() if p.name != "digests"]  # not the hash memo
+    assert len(entries) == 1  # it was a cache hit
 
 
 def test_a_file_name_too_long_for_an_output_folder_is_one_line(

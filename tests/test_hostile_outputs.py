@@ -346,7 +346,8 @@ def test_damaged_cache_entry_is_rebuilt_with_a_warning(tmp_path: Path, how: str)
     log, cache = tmp_path / "exp1_geo_nominal_run01.mcap", tmp_path / "cache"
     _tiny_log(log)
     first = load_flightlog(log, cache_dir=cache, required=())
-    (entry,) = [p for p in cache.iterdir() if p.is_dir()]
+    # The cache's entries, not its memo of input hashes (ingest.load.DIGEST_MEMO).
+    (entry,) = [p for p in cache.iterdir() if p.is_dir() and p.name != "digests"]
     _damage(entry, how)
     again = load_flightlog(log, cache_dir=cache, required=())
     assert any("damaged cache entry rebuilt" in w for w in again.provenance.warnings)

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import shutil
 import stat
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -213,3 +215,15 @@ def test_report_pdf_compiles_and_is_reproducible(tmp_path: Path) -> None:
     b = write_report(tmp_path / "b", **report_inputs())  # type: ignore[arg-type]
     assert b.report_pdf is not None
     assert a.report_pdf.read_bytes() == b.report_pdf.read_bytes()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forked savers on Linux only")
+def test_figures_saved_side_by_side_equal_serial_saves(tmp_path: Path) -> None:
+    # fahex-report --jobs N saves the figures in N forked processes: the same files.
+    serial = write_report(tmp_path / "serial", options=no_pdf(), **report_inputs())  # type: ignore[arg-type]
+    options = dataclasses.replace(no_pdf(), figure_jobs=2)
+    parallel = write_report(tmp_path / "parallel", options=options, **report_inputs())  # type: ignore[arg-type]
+    assert [p.name for p in serial.figures] == [p.name for p in parallel.figures]
+    assert len(serial.figures) >= 4
+    for a, b in zip(serial.figures, parallel.figures, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name

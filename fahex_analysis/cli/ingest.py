@@ -44,8 +44,6 @@ from fahex_analysis.identity import log_stem
 from fahex_analysis.progress import Progress
 
 if TYPE_CHECKING:  # the ingest stage loads when a log is read, not for --help
-    from concurrent.futures import Future
-
     import numpy as np
 
 PROG = "fahex-ingest"
@@ -225,6 +223,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--jobs", type=int, default=1, metavar="N", help="ingest N runs in parallel (processes)"
     )
     parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="ingest on a Dask distributed cluster (tcp://host:8786; needs the optional 'dask' "
+        "extra; logs and DIR on paths the workers see); overrides --jobs",
+    )
+    parser.add_argument(
         "--strict",
         action="store_true",
         help="refuse (exit 2) a run lacking any table a full analysis reads: pose, imu, esc, "
@@ -240,24 +244,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _run_all(jobs: list[RunJob], n_jobs: int, err: TextIO, debug: bool) -> list[RunResult]:
-    show = len(jobs) > 1 or n_jobs > 1
+def _run_all(
+    jobs: list[RunJob], n_jobs: int, err: TextIO, debug: bool, scheduler: str | None = None
+) -> list[RunResult]:
+    """Every job through ``executor.per_log``: here, ``n_jobs`` processes, or a Dask cluster."""
+    from fahex_analysis.executor import open_executor, per_log
+
+    show = len(jobs) > 1 or n_jobs > 1 or scheduler is not None
     progress = Progress(len(jobs), f"{PROG}: ingesting", enabled=show, stream=err)
     results: list[RunResult] = []
-    if n_jobs <= 1 or len(jobs) <= 1 or debug:
+    if debug:  # here, stopping at the first error with its traceback
         for job in jobs:
-            results.append(ingest_run(job, catch=not debug))
+            results.append(ingest_run(job, catch=False))
             progress.advance()
         return results
-    from concurrent.futures import ProcessPoolExecutor, as_completed  # multiprocessing: ~20 ms
-
-    with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs))) as pool:
-        futures: dict[Future[RunResult], RunJob] = {pool.submit(ingest_run, j): j for j in jobs}
-        for future in as_completed(futures):
-            results.append(future.result())
+    with open_executor(min(n_jobs, len(jobs)), scheduler) as executor:
+        for result in per_log(ingest_run, jobs, executor):  # in the order of ``jobs``
+            results.append(result)
             progress.advance()
-    order = {j.stem: i for i, j in enumerate(jobs)}
-    return sorted(results, key=lambda r: order.get(r.stem, len(order)))
+    return results
 
 
 def _move_in(results: list[RunResult]) -> list[RunResult]:
@@ -342,7 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         load_topic_map(args.topic_map)  # fail once, before any worker starts
         # --debug runs in this process and stops at the first error, with its traceback.
-        staged = _run_all(jobs, args.jobs, sys.stderr, args.debug)
+        staged = _run_all(jobs, args.jobs, sys.stderr, args.debug, args.scheduler)
         with writing(args.out):
             results = _move_in(staged)
     except FahexError as exc:

@@ -4,6 +4,7 @@ Examples::
 
     fahex-report logs/exp2/*.mcap --out reports/exp2      # one experiment
     fahex-report logs --out reports/all --jobs 2          # every log below logs/ (a campaign)
+    fahex-report logs --scheduler tcp://head:8786         # per-log work on a Dask cluster
     fahex-report logs --write-expected data/expected/ci.json --no-report
     fahex-report logs --check data/expected/ci.json       # exit 1 and a diff table on drift
     fahex-ingest logs --out tables && fahex-report tables # saved FlightLog folders: same numbers
@@ -43,6 +44,7 @@ import argparse
 import contextlib
 import os
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -64,6 +66,9 @@ from fahex_analysis.flightlog import LOG_SUFFIXES
 from fahex_analysis.progress import Progress
 
 if TYPE_CHECKING:  # the stages (pandas, scipy.stats, matplotlib) load when used, not for --help
+    from concurrent.futures import Executor
+
+    from fahex_analysis.ingest.topics import TopicMap
     from fahex_analysis.report.pipeline import LogAnalysis, LogFailure, SkippedOutput
 
 PROG = "fahex-report"
@@ -87,7 +92,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=Path("fahex-report"),
         help="report folder (default ./fahex-report)",
     )
-    add("--jobs", type=int, default=1, help="worker processes for the per-log work (default 1)")
+    add(
+        "--jobs",
+        type=int,
+        default=1,
+        help="worker processes for the per-log work and for saving figures (default 1)",
+    )
+    add(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the per-log work on a Dask distributed cluster (tcp://host:8786; needs the "
+        "optional 'dask' extra; logs and cache on paths the workers see); overrides --jobs",
+    )
     add(
         "--topic-map",
         type=Path,
@@ -236,13 +253,33 @@ def _run(
     use_cache: bool,
     start: float,
 ) -> int:
-    from fahex_analysis.flightlog import REQUIRED_TABLES
+    from fahex_analysis.executor import open_executor
     from fahex_analysis.ingest.topics import load_topic_map
+
+    topic_map = load_topic_map(args.topic_map)  # a bad map fails before any log is read
+    # The workers' figure inputs are spooled here as they arrive and read back for the drawn
+    # runs only, so this process's memory does not grow with the number of logs.
+    with (
+        tempfile.TemporaryDirectory(prefix="fahex-report-figures-") as spool,
+        open_executor(args.jobs, args.scheduler) as executor,
+    ):
+        return _report(args, logs, expected, use_cache, start, topic_map, executor, Path(spool))
+
+
+def _report(
+    args: argparse.Namespace,
+    logs: list[Path],
+    expected: dict[str, Any] | None,
+    use_cache: bool,
+    start: float,
+    topic_map: TopicMap,
+    executor: Executor | None,
+    spool: Path,
+) -> int:
+    from fahex_analysis.flightlog import REQUIRED_TABLES
     from fahex_analysis.report.expected import check_expected, format_diff_table, write_expected
     from fahex_analysis.report.outputs import ReportOptions
     from fahex_analysis.report.pipeline import analyse_logs, build_report
-
-    topic_map = load_topic_map(args.topic_map)  # a bad map fails before any log is read
 
     progress = Progress(len(logs), f"{PROG}: analysing", enabled=not args.quiet)
 
@@ -258,6 +295,9 @@ def _run(
         on_done=done,
         topic_map=topic_map,
         required=REQUIRED_TABLES if args.strict else (),
+        executor=executor,
+        figures=not args.no_report,
+        spool=spool,
     )
     for failure in failures:
         print(f"{PROG}: skipped: {printable(failure.message)}", file=sys.stderr)
@@ -306,13 +346,14 @@ def _run(
         build = build_report(
             analyses,
             args.out,
-            options=ReportOptions(build_pdf=not args.no_pdf),
+            options=ReportOptions(build_pdf=not args.no_pdf, figure_jobs=args.jobs),
             cache_dir=args.cache_dir,
             use_cache=use_cache,
             extra_provenance={"skipped_runs": skipped} if skipped else None,
             before_swap=record_expected,
             topic_map=topic_map,
             failures=failures,
+            numbers=numbers,  # computed once, above
         )
         _print_skipped(build.skipped[len(numbers.skipped) :])  # the figures'
     for warning in build.warnings[:20]:

@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fahex_analysis.columns import Columns
+from fahex_analysis.esc_layout import esc_long, esc_wide
 from fahex_analysis.flightlog import TABLE_COLUMNS
 from fahex_analysis.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
 from fahex_analysis.quaternion import quat_rotate, quat_rotate_inverse
@@ -196,17 +197,19 @@ def esc_from_esc_telemetry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], na
     """Long-form esc table (rotor 1..6 per message) from fahex_msgs/EscTelemetry; rpm -> rad/s."""
     n = len(t_ns)
 
-    def flat(path: str) -> npt.NDArray[np.float64]:
-        return np.asarray(fields[path], dtype=np.float64).reshape(n, N_ROTORS).ravel()
+    def block(path: str) -> npt.NDArray[np.float64]:
+        return np.asarray(fields[path], dtype=np.float64).reshape(n, N_ROTORS)
 
-    cols: dict[str, npt.ArrayLike] = {
-        "rotor": np.tile(np.arange(1, N_ROTORS + 1, dtype=np.int64), n),
-        "speed": rad_s_from_rpm(flat("rpm")),
-        "voltage": flat("voltage"),
-        "current": flat("current"),
-        "temperature": flat("temperature"),
-    }
-    return _frame(np.repeat(np.asarray(t_ns, dtype=np.int64), N_ROTORS), cols, name)
+    long = esc_long(
+        np.asarray(t_ns, dtype=np.int64),
+        {
+            "speed": rad_s_from_rpm(block("rpm")),
+            "voltage": block("voltage"),
+            "current": block("current"),
+            "temperature": block("temperature"),
+        },
+    )
+    return _frame(np.asarray(long.pop("t"), dtype=np.int64), dict(long), name)
 
 
 def controller_from_controller_state(
@@ -302,16 +305,18 @@ def esc_from_esc_status(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name:
         values = np.column_stack(
             [np.asarray(fields[f"esc[{i}].{field}"], dtype=np.float64) for i in rotor_idx]
         ).reshape(n, N_ROTORS)
-        return np.where(online, values, np.nan).ravel()
+        return np.where(online, values, np.nan)
 
-    cols: dict[str, npt.ArrayLike] = {
-        "rotor": np.tile(np.arange(1, N_ROTORS + 1, dtype=np.int64), n),
-        "speed": rad_s_from_rpm(block("esc_rpm")),
-        "voltage": block("esc_voltage"),
-        "current": block("esc_current"),
-        "temperature": block("esc_temperature"),
-    }
-    return _frame(np.repeat(np.asarray(t_ns, dtype=np.int64), N_ROTORS), cols, name)
+    long = esc_long(
+        np.asarray(t_ns, dtype=np.int64),
+        {
+            "speed": rad_s_from_rpm(block("esc_rpm")),
+            "voltage": block("esc_voltage"),
+            "current": block("esc_current"),
+            "temperature": block("esc_temperature"),
+        },
+    )
+    return _frame(np.asarray(long.pop("t"), dtype=np.int64), dict(long), name)
 
 
 Converter = Callable[[FieldColumns, npt.NDArray[np.int64], str], Columns]
@@ -445,23 +450,16 @@ def fields_from_table(
 def _esc_fields(
     df: pd.DataFrame, stamp_ns: npt.NDArray[np.int64]
 ) -> tuple[dict[str, npt.NDArray[np.generic]], npt.NDArray[np.int64]]:
-    stamps, inverse = np.unique(stamp_ns, return_inverse=True)
     rotor = df["rotor"].to_numpy(dtype=np.int64)
     if len(rotor) and (rotor.min() < 1 or rotor.max() > N_ROTORS):
         raise ValueError(
             f"esc rotor numbers must be 1..{N_ROTORS}, got {rotor.min()}..{rotor.max()}"
         )
-    f: dict[str, npt.NDArray[np.generic]] = {}
-    for field, column in (
-        ("rpm", "speed"),
-        ("voltage", "voltage"),
-        ("current", "current"),
-        ("temperature", "temperature"),
-    ):
-        values = np.full((len(stamps), N_ROTORS), np.nan, dtype=np.float32)
-        column_values = df[column].to_numpy(dtype=np.float64)
-        values[inverse, rotor - 1] = (
-            rpm_from_rad_s(column_values) if field == "rpm" else column_values.astype(np.float32)
-        )
-        f[field] = values
-    return f, stamps.astype(np.int64)
+    columns = ("speed", "voltage", "current", "temperature")
+    stamps, blocks = esc_wide(
+        np.asarray(stamp_ns, dtype=np.int64), rotor, {c: df[c].to_numpy() for c in columns}
+    )
+    f: dict[str, npt.NDArray[np.generic]] = {"rpm": rpm_from_rad_s(blocks["speed"])}
+    for column in columns[1:]:
+        f[column] = blocks[column].astype(np.float32)
+    return f, np.asarray(stamps, dtype=np.int64)

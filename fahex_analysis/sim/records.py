@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 from fahex_analysis import __version__
 from fahex_analysis.control.controller import ControllerOutput
 from fahex_analysis.control.reference import Reference
+from fahex_analysis.esc_layout import esc_long
 from fahex_analysis.flightlog import CONTROLLER_COLUMNS, TABLE_COLUMNS
 from fahex_analysis.sim.disturbance import jet_speed_field
 from fahex_analysis.sim.params import SimParams
@@ -108,16 +109,16 @@ def collect_run(
     ) * np.ones((1, N_ROTORS), dtype=np.float32)
     warmup = np.arange(len(t_esc))[:, None] / max(len(t_esc), 1)
     temperature = (35.0 + 0.2 * warmup * current).astype(np.float32)
-    tables["esc"] = pd.DataFrame(
+    esc = esc_long(
+        t_esc,
         {
-            "t": np.repeat(t_esc, N_ROTORS),
-            "rotor": np.tile(np.arange(1, N_ROTORS + 1, dtype=np.int64), len(t_esc)),
-            "speed": speed.reshape(-1),
-            "voltage": voltage.astype(np.float64).reshape(-1),
-            "current": current.reshape(-1),
-            "temperature": temperature.astype(np.float64).reshape(-1),
-        }
+            "speed": speed,
+            "voltage": voltage.astype(np.float64),
+            "current": current,
+            "temperature": temperature.astype(np.float64),
+        },
     )
+    tables["esc"] = pd.DataFrame(esc, columns=TABLE_COLUMNS["esc"])
 
     tables["setpoint"] = _frame(
         TABLE_COLUMNS["setpoint"],
