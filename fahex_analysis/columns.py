@@ -145,16 +145,16 @@ def _arrow_array(values: Column) -> pa.Array:
         return pa.Array.from_buffers(pa.bool_(), n, [None, pa.py_buffer(bits)])
     if values.dtype.kind == "U" and n:
         # numpy strings cannot be missing: encode and pack them without a Python loop.
-        encoded = np.char.encode(values, "utf-8")
-        width = encoded.dtype.itemsize
-        lengths = np.char.str_len(encoded).astype(np.int64)
-        grid = np.frombuffer(encoded.tobytes(), dtype=np.uint8).reshape(n, max(width, 1))
+        as_bytes = np.char.encode(values, "utf-8")
+        width = as_bytes.dtype.itemsize
+        lengths = np.char.str_len(as_bytes).astype(np.int64)
+        grid = np.frombuffer(as_bytes.tobytes(), dtype=np.uint8).reshape(n, max(width, 1))
         packed = (
             grid[np.arange(grid.shape[1])[None, :] < lengths[:, None]] if width else grid[:0, 0]
         )
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(lengths, out=offsets[1:])
-        if offsets[-1] < 2**31 and np.array_equal(values, np.char.decode(encoded, "utf-8")):
+        if offsets[-1] < 2**31 and np.array_equal(values, np.char.decode(as_bytes, "utf-8")):
             buffers = [None, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(packed.tobytes())]
             return pa.Array.from_buffers(pa.string(), n, buffers)
         # else (a string ending in NUL, which numpy's bytes drop; or > 2 GiB): the loop below
