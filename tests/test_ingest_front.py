@@ -13,7 +13,12 @@ from fahex_analysis.errors import ConfigError, LogFormatError, MissingSignalErro
 from fahex_analysis.flightlog import FlightLog, Provenance, RunId
 from fahex_analysis.ingest import load as load_mod
 from fahex_analysis.ingest.detect import LogFormat, detect_format
-from fahex_analysis.ingest.load import load_flightlog, read_saved_flightlog, save_flightlog
+from fahex_analysis.ingest.load import (
+    DIGEST_MEMO,
+    load_flightlog,
+    read_saved_flightlog,
+    save_flightlog,
+)
 from fahex_analysis.ingest.timeline import clean_table_stats
 from fahex_analysis.logformat.tlog_writer import write_run_tlog
 
@@ -212,13 +217,17 @@ def test_cache_hit_skips_readers_and_keeps_input_untouched(
     for name, frame in first.tables.items():
         pd.testing.assert_frame_equal(second.tables[name], frame)
     assert second.provenance.repairs == first.provenance.repairs
-    assert len(list(cache.iterdir())) == 1
+
+    def entries() -> list[Path]:  # the cache's entries, not its memo of input hashes
+        return [p for p in cache.iterdir() if p.name != DIGEST_MEMO]
+
+    assert len(entries()) == 1
     assert (path.stat().st_mtime_ns, hashlib.sha256(path.read_bytes()).hexdigest()) == before
     # Different content (a moved copy with another drift) → a different key → decoded again.
     (tmp_path / "other").mkdir()
     other = _tlog(tmp_path / "other" / "exp1_geo_cf0.5_run03.tlog", drift=-5.0)
     load_flightlog(other, cache_dir=cache, required=())
-    assert len(calls) == 2 and len(list(cache.iterdir())) == 2
+    assert len(calls) == 2 and len(entries()) == 2
     load_flightlog(path, cache_dir=cache, required=(), use_cache=False)
     assert len(calls) == 3
 
