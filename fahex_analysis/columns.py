@@ -143,6 +143,18 @@ def _arrow_array(values: Column) -> pa.Array:
     if values.dtype.kind == "b":
         bits = np.packbits(np.asarray(values, dtype=bool), bitorder="little")
         return pa.Array.from_buffers(pa.bool_(), n, [None, pa.py_buffer(bits)])
+    if (
+        values.dtype.kind in "UO"
+        and n
+        and isinstance(values[0], str)
+        and (values == values[0]).all()
+    ):
+        # One string in every row (a controller's name, a constant field of the layout).
+        one = str(values[0]).encode("utf-8")
+        offsets = np.arange(n + 1, dtype=np.int64) * len(one)
+        if offsets[-1] < 2**31:
+            buffers = [None, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(one * n)]
+            return pa.Array.from_buffers(pa.string(), n, buffers)
     if values.dtype.kind == "U" and n:
         # numpy strings cannot be missing: encode and pack them without a Python loop.
         as_bytes = np.char.encode(values, "utf-8")

@@ -31,6 +31,7 @@ def _mixed(n: int, rng: np.random.Generator) -> Columns:
             "saturated": rng.random(n) < 0.5,
             "name": names,
             "controller": np.array(["geo", "indi"] * n)[:n],  # numpy unicode, as converters give
+            "const": np.array(["indi"] * n, dtype=object),  # one string in every row
             "detail": np.array(["größe 5 µm", "", "nul\x00", "ok"] * n)[:n],  # UTF-8, empty, NUL
         }
     )
