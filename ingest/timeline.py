@@ -285,9 +285,14 @@ def _nan_rows(frame: Columns) -> tuple[Columns, int]:
     replaced: dict[str, npt.NDArray[np.float64]] = {}
     for c in numeric:
         values = frame[c]
+        # Most columns hold no NaN/Inf: then their sum is finite (one pass, no mask allocated).
+        # A finite sum proves it; a non-finite one (also an overflow) takes the exact check.
+        with np.errstate(over="ignore", invalid="ignore"):
+            if np.isfinite(values.sum(dtype=np.float64)):
+                continue
         finite = np.isfinite(values)
         if finite.all():
-            continue  # most columns: one pass, nothing to do
+            continue
         infinite = np.isinf(values)
         if infinite.any():
             values = np.where(infinite, np.nan, values).astype(values.dtype)
