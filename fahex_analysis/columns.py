@@ -127,6 +127,17 @@ class Columns:
         return f"Columns({len(self)} rows: {', '.join(self.columns)})"
 
 
+def missing(values: Column) -> npt.NDArray[np.bool_]:
+    """Mask of missing entries: NaN in float columns, None/NaN in object columns."""
+    if values.dtype.kind == "f":
+        return np.isnan(values)
+    if values.dtype == object:
+        return np.fromiter(
+            (v is None or (isinstance(v, float) and v != v) for v in values), bool, len(values)
+        )
+    return np.zeros(len(values), dtype=bool)
+
+
 def as_columns(table: Columns | pd.DataFrame) -> Columns:
     """``table`` as Columns (a DataFrame is converted, Columns returned as is)."""
     return table if isinstance(table, Columns) else Columns.from_pandas(table)
@@ -171,23 +182,21 @@ def _arrow_array(values: Column) -> pa.Array:
             return pa.Array.from_buffers(pa.string(), n, buffers)
         # else (a string ending in NUL, which numpy's bytes drop; or > 2 GiB): the loop below
     if values.dtype.kind in "UO":
-        missing = np.fromiter(
-            (v is None or (isinstance(v, float) and v != v) for v in values), bool, n
-        )
+        absent = missing(values)
         encoded = [
-            b"" if m else str(v).encode("utf-8") for v, m in zip(values, missing, strict=True)
+            b"" if m else str(v).encode("utf-8") for v, m in zip(values, absent, strict=True)
         ]
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum([len(e) for e in encoded], out=offsets[1:])
         if offsets[-1] >= 2**31:
             raise ValueError("string column too large for an arrow string array")
         validity = None
-        if missing.any():
-            validity = pa.py_buffer(np.packbits(~missing, bitorder="little"))
+        if absent.any():
+            validity = pa.py_buffer(np.packbits(~absent, bitorder="little"))
         return pa.Array.from_buffers(
             pa.string(),
             n,
             [validity, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(b"".join(encoded))],
-            null_count=int(np.count_nonzero(missing)),
+            null_count=int(np.count_nonzero(absent)),
         )
     return pa.array(values)  # other kinds (dates, bytes): pyarrow's own conversion

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, NamedTuple, overload
 import numpy as np
 import numpy.typing as npt
 
-from fahex_analysis.columns import Columns, as_columns
+from fahex_analysis.columns import Columns, as_columns, missing
 from fahex_analysis.flightlog import Provenance
 
 if TYPE_CHECKING:  # readers of MAVLink and ULog logs hand in DataFrames; the ROS path does not
@@ -205,26 +205,14 @@ def _rate_drops(t_ns: np.ndarray, n_windows: int, window_s: float, minimum: floa
     return int(np.count_nonzero(counts < minimum)) + (empty if minimum > 0 else 0)
 
 
-def _missing(values: npt.NDArray[np.generic]) -> npt.NDArray[np.bool_]:
-    """Mask of missing entries: NaN in float columns, None/NaN in object columns."""
-    if values.dtype.kind == "f":
-        return np.isnan(values)
-    if values.dtype == object:
-        return np.fromiter(
-            (v is None or (isinstance(v, float) and v != v) for v in values), bool, len(values)
-        )
-    return np.zeros(len(values), dtype=bool)
-
-
 def _group_codes(values: npt.NDArray[np.generic]) -> npt.NDArray[np.int64]:
     """Integer code per row for the group key ``values``; -1 where the key is missing.
 
     Rows without a key belong to no group (as in a pandas ``groupby``): they are not checked for
     time running backwards, gaps or rate drops, and are duplicates only of each other.
     """
-    missing = _missing(values)
+    present = ~missing(values)
     codes = np.full(len(values), -1, dtype=np.int64)
-    present = ~missing
     if present.any():
         keys = values[present]
         if keys.dtype == object:
@@ -334,7 +322,7 @@ def _all_nan_columns(name: str, frame: Columns) -> list[str]:
     """The ``SIGNAL_COLUMNS`` of ``name`` that are NaN in every row (none for an empty table)."""
     if not len(frame):
         return []
-    return [c for c in SIGNAL_COLUMNS.get(name, ()) if c in frame and _missing(frame[c]).all()]
+    return [c for c in SIGNAL_COLUMNS.get(name, ()) if c in frame and missing(frame[c]).all()]
 
 
 @overload
@@ -461,10 +449,3 @@ def clean_columns_stats(
         outlier_stamps=outlier_stamps,
     )
     return frame, stats
-
-
-def clean_tables(
-    tables: dict[str, pd.DataFrame], provenance: Provenance
-) -> dict[str, pd.DataFrame]:
-    """``clean_table`` on every table of one reader's output."""
-    return {name: clean_table(name, frame, provenance) for name, frame in tables.items()}

@@ -63,6 +63,28 @@ def output_path(root: Path, name: str) -> Path:
     return target
 
 
+def add_log_options(parser: argparse.ArgumentParser) -> None:
+    """``--topic-map``, ``--no-cache`` and ``--cache-dir``: how every command reads raw logs."""
+    parser.add_argument(
+        "--topic-map",
+        type=Path,
+        metavar="FILE",
+        help="TOML file with a [topics] table renaming the default topics (not applied to saved "
+        "FlightLog folders)",
+    )
+    parser.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="re-ingest every log; ignore and do not fill the cache",
+    )
+    parser.add_argument(
+        "--cache-dir",
+        type=Path,
+        metavar="DIR",
+        help="ingest cache folder (default $XDG_CACHE_HOME/fahex-analysis/ingest or ~/.cache/…)",
+    )
+
+
 def internal_error(prog: str, exc: BaseException) -> str:
     """The one line shown for an unexpected exception (a bug), instead of its traceback."""
     text = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""

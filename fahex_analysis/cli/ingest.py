@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, NamedTuple, TextIO
 from fahex_analysis.atomic import check_output_dir, swap_in, writing
 from fahex_analysis.cli.common import (
     EXIT_INTERNAL_ERROR,
+    add_log_options,
     internal_error,
     output_path,
     printable,
@@ -206,19 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="output folder: DIR/<run-stem>/<table>.parquet + provenance.json",
     )
-    parser.add_argument(
-        "--topic-map",
-        type=Path,
-        metavar="FILE",
-        help="TOML file with a [topics] table renaming the default topics",
-    )
-    parser.add_argument("--no-cache", action="store_true", help="ignore and do not fill the cache")
-    parser.add_argument(
-        "--cache-dir",
-        type=Path,
-        metavar="DIR",
-        help="cache folder (default ~/.cache/fahex-analysis/ingest)",
-    )
+    add_log_options(parser)
     parser.add_argument(
         "--jobs", type=int, default=1, metavar="N", help="ingest N runs in parallel (processes)"
     )

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from fahex_analysis.atomic import check_output_dir, check_output_file, writing
-from fahex_analysis.cli.common import output_path, printable, run_command
+from fahex_analysis.cli.common import add_log_options, output_path, printable, run_command
 from fahex_analysis.cli.validate import (
     check_config_file,
     check_finite,
@@ -280,19 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="log of one run: a file (MCAP, ROS bag, tlog, …), a ROS 2 bag folder, or a saved "
         "FlightLog folder (fahex-ingest's DIR/<run>)",
     )
-    parser.add_argument(
-        "--topic-map",
-        type=Path,
-        metavar="FILE",
-        help="TOML file with a [topics] table renaming the default topics (as fahex-ingest)",
-    )
-    parser.add_argument("--no-cache", action="store_true", help="ignore and do not fill the cache")
-    parser.add_argument(
-        "--cache-dir",
-        type=Path,
-        metavar="DIR",
-        help="ingest cache folder (default ~/.cache/fahex-analysis/ingest)",
-    )
+    add_log_options(parser)
     parser.add_argument(
         "--controller",
         choices=("geo", "indi", "both"),

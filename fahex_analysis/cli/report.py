@@ -52,7 +52,7 @@ from typing import TYPE_CHECKING, Any
 
 import fahex_analysis
 from fahex_analysis.atomic import check_output_file, output_lock, writing
-from fahex_analysis.cli.common import printable, run_command
+from fahex_analysis.cli.common import add_log_options, printable, run_command
 from fahex_analysis.cli.validate import (
     check_config_file,
     check_finite,
@@ -105,21 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the per-log work on a Dask distributed cluster (tcp://host:8786; needs the "
         "optional 'dask' extra; logs and cache on paths the workers see); overrides --jobs",
     )
-    add(
-        "--topic-map",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="TOML file with a [topics] table renaming the default topics (as fahex-ingest; "
-        "not applied to saved FlightLog folders)",
-    )
-    add("--no-cache", action="store_true", help="re-ingest every log, ignore the Parquet cache")
-    add(
-        "--cache-dir",
-        type=Path,
-        default=None,
-        help="ingest cache (default $XDG_CACHE_HOME/fahex-analysis/ingest or ~/.cache/…)",
-    )
+    add_log_options(parser)
     add(
         "--residuals",
         action="store_true",

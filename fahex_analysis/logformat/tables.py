@@ -193,6 +193,25 @@ def imu_from_imu(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -
     return _frame(t_ns, cols, name)
 
 
+def _esc_frame(
+    t_ns: npt.NDArray[np.int64],
+    block: Callable[[str], npt.NDArray[np.float64]],
+    prefix: str,
+    name: str,
+) -> Columns:
+    """Long esc table from (messages, 6) blocks: <prefix>rpm, voltage, current, temperature."""
+    long = esc_long(
+        np.asarray(t_ns, dtype=np.int64),
+        {
+            "speed": rad_s_from_rpm(block(f"{prefix}rpm")),
+            "voltage": block(f"{prefix}voltage"),
+            "current": block(f"{prefix}current"),
+            "temperature": block(f"{prefix}temperature"),
+        },
+    )
+    return _frame(np.asarray(long.pop("t"), dtype=np.int64), dict(long), name)
+
+
 def esc_from_esc_telemetry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name: str) -> Columns:
     """Long-form esc table (rotor 1..6 per message) from fahex_msgs/EscTelemetry; rpm -> rad/s."""
     n = len(t_ns)
@@ -200,16 +219,7 @@ def esc_from_esc_telemetry(fields: FieldColumns, t_ns: npt.NDArray[np.int64], na
     def block(path: str) -> npt.NDArray[np.float64]:
         return np.asarray(fields[path], dtype=np.float64).reshape(n, N_ROTORS)
 
-    long = esc_long(
-        np.asarray(t_ns, dtype=np.int64),
-        {
-            "speed": rad_s_from_rpm(block("rpm")),
-            "voltage": block("voltage"),
-            "current": block("current"),
-            "temperature": block("temperature"),
-        },
-    )
-    return _frame(np.asarray(long.pop("t"), dtype=np.int64), dict(long), name)
+    return _esc_frame(t_ns, block, "", name)
 
 
 def controller_from_controller_state(
@@ -307,16 +317,7 @@ def esc_from_esc_status(fields: FieldColumns, t_ns: npt.NDArray[np.int64], name:
         ).reshape(n, N_ROTORS)
         return np.where(online, values, np.nan)
 
-    long = esc_long(
-        np.asarray(t_ns, dtype=np.int64),
-        {
-            "speed": rad_s_from_rpm(block("esc_rpm")),
-            "voltage": block("esc_voltage"),
-            "current": block("esc_current"),
-            "temperature": block("esc_temperature"),
-        },
-    )
-    return _frame(np.asarray(long.pop("t"), dtype=np.int64), dict(long), name)
+    return _esc_frame(t_ns, block, "esc_", name)
 
 
 Converter = Callable[[FieldColumns, npt.NDArray[np.int64], str], Columns]
