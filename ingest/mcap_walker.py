@@ -5,8 +5,9 @@ message (``benchmarks/bench_ingest_mcap.py``). With a valid summary it reads the
 summary and every chunk's message indexes first (a few bytes per message), which give the
 channels, their types and exact message counts; the caller then sets each channel's
 ``Channel.mode`` (what to gather: payloads, bulk-decoded fields, a count) and the chunks are
-streamed one at a time (seek, inflate, gather, free). Messages of a fixed-layout channel are
-decoded with one structured dtype built from the *embedded* schema (``logformat.cdr``) into a
+streamed in file order (read and inflated on a second thread a few chunks ahead, gathered in
+groups of up to 16 MB inflated, then freed). Messages of a fixed-layout channel are decoded with
+one structured dtype built from the *embedded* schema (``logformat.cdr``) into a
 ``channels.Bulk`` preallocated from the counts. Without a valid summary (recorder died, file
 cut) the walker scans records sequentially and recovers every complete message, including those
 at the start of a cut chunk. Chunks failing their CRC are skipped; the message index records
@@ -26,7 +27,9 @@ from __future__ import annotations
 
 import contextlib
 import struct
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from io import BytesIO
 from pathlib import Path
@@ -55,6 +58,19 @@ _OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_METADATA, _OP_METADATA_INDEX = 7, 8, 0x0
 _OP_DATA_END, _OP_MAX = 0x0F, 0x0F
 _FOOTER_SIZE = 1 + 8 + 20
 _MESSAGE_HEAD = 31  # opcode, length, channel, sequence, log time, publish time
+# Indexed chunks are inflated and handed over in groups of about this many bytes (a bound on
+# the memory a group holds: each chunk's inflated size is itself capped by ``inflate``).
+_GROUP_BYTES = 16 << 20
+_READ_AHEAD = 2  # chunks inflated ahead of the one being gathered (``_inflated_plan``)
+
+
+def group_bytes_limit(file_size: int) -> int:
+    """Inflated bytes of indexed chunks gathered as one group, for a file of ``file_size``.
+
+    ``_GROUP_BYTES``, and at most an eighth of the file: ingest's peak memory stays a small
+    multiple of the file's size (a group of one chunk is gathered as a single chunk).
+    """
+    return min(_GROUP_BYTES, file_size // 8)
 
 
 class DamagedRecord(ValueError):
@@ -134,6 +150,7 @@ class McapWalker:
         self.indexed = False
         self.plan: list[ChunkPlan] = []
         self.quiet = False  # a second pass over chunks already reported on
+        self._group_buffer = bytearray()  # inflated chunks of one group (``_gather_group``)
 
     def read_at(self, offset: int, length: int) -> bytes:
         """``length`` bytes at ``offset`` (fewer at the end of the file)."""
@@ -319,35 +336,144 @@ class McapWalker:
 
     def _pass(self) -> None:
         """Stream every chunk of the plan once, gathering its messages."""
-        for plan in self.plan:
-            index = plan.index
-            pos = index.chunk_start_offset
-            channels = plan.offsets.keys() if plan.offsets is not None else self.out.keys()
-            if all(self.out[c].mode == Gather.SKIP for c in channels if c in self.out):
-                continue
-            lost = sum(len(o) for o in plan.offsets.values()) if plan.offsets else None
-            try:
-                data = self.read_at(pos, index.chunk_length)
-                op, start, stop = _record(data, 0, len(data))
-                if op != _OP_CHUNK:
-                    raise DamagedRecord(f"no chunk at byte {pos}")
-                inner = self._inflate(data, start, stop, pos, index.uncompressed_size)
-            except DAMAGE as exc:
+        group: list[tuple[bytes, dict[int, npt.NDArray[np.int64]], int]] = []
+        group_bytes = 0
+        group_limit = group_bytes_limit(self.size)
+        for plan, inner in self._inflated_plan():
+            pos = plan.index.chunk_start_offset
+            if not isinstance(inner, bytes):
                 if not self.quiet:
-                    self._lost_chunk(pos, exc, lost)
+                    lost = sum(len(o) for o in plan.offsets.values()) if plan.offsets else None
+                    self._lost_chunk(pos, inner, lost)
                 continue
-            del data
-            offsets = None
-            if plan.offsets is not None and plan.offsets:
-                if self._gather_indexed(inner, plan.offsets):
-                    del inner
-                    continue
-                offsets = np.unique(np.concatenate(list(plan.offsets.values())))
-                # A damaged index entry (>= 2**63 read as int64) is negative: walk the chunk.
-                if offsets.min() < 0 or offsets.max() + _MESSAGE_HEAD > len(inner):
-                    offsets = None
+            if plan.offsets:
+                group.append((inner, plan.offsets, pos))
+                group_bytes += len(inner)
+                if group_bytes >= group_limit:
+                    self._flush(group)
+                    group, group_bytes = [], 0
+                continue
+            self._flush(group)  # chunks are handed over in file order
+            group, group_bytes = [], 0
+            self._gather_chunk(inner, None, pos)
+            del inner
+        self._flush(group)
+
+    def _inflated_plan(self) -> Iterator[tuple[ChunkPlan, bytes | Exception]]:
+        """The plan's chunks, read and inflated (or the damage found), in file order.
+
+        A second thread reads and inflates up to ``_READ_AHEAD`` chunks ahead of the gathering:
+        zstd, the CRC and the file read release the GIL, so on two cores they cost no wall time.
+        Chunks holding only skipped channels are not read.
+        """
+        todo = [
+            plan
+            for plan in self.plan
+            if not all(
+                self.out[c].mode == Gather.SKIP
+                for c in (plan.offsets.keys() if plan.offsets is not None else self.out.keys())
+                if c in self.out
+            )
+        ]
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-inflate") as pool:
+            ahead: deque[tuple[ChunkPlan, Future[bytes | Exception]]] = deque()
+            for plan in todo:
+                ahead.append((plan, pool.submit(self._read_chunk, plan.index)))
+                if len(ahead) > _READ_AHEAD:
+                    first, future = ahead.popleft()
+                    yield first, future.result()
+            while ahead:
+                first, future = ahead.popleft()
+                yield first, future.result()
+
+    def _read_chunk(self, index: ChunkIndex) -> bytes | Exception:
+        """The inflated records of the chunk ``index`` names, or the damage that stops it.
+
+        LogFormatError (past the inflation limits: the file is refused) is raised, not returned.
+        """
+        pos = index.chunk_start_offset
+        try:
+            data = self.read_at(pos, index.chunk_length)
+            op, start, stop = _record(data, 0, len(data))
+            if op != _OP_CHUNK:
+                raise DamagedRecord(f"no chunk at byte {pos}")
+            return self._inflate(data, start, stop, pos, index.uncompressed_size)
+        except DAMAGE as exc:
+            return exc
+
+    def _flush(self, group: list[tuple[bytes, dict[int, npt.NDArray[np.int64]], int]]) -> None:
+        """Hand over a group of indexed chunks: all at once, or chunk by chunk on any doubt."""
+        if len(group) > 1 and self._gather_group(group):
+            return
+        for inner, by_channel, pos in group:
+            if self._gather_indexed(inner, by_channel):
+                continue
+            offsets: npt.NDArray[np.int64] | None
+            offsets = np.unique(np.concatenate(list(by_channel.values())))
+            # A damaged index entry (>= 2**63 read as int64) is negative: walk the chunk.
+            if offsets.min() < 0 or offsets.max() + _MESSAGE_HEAD > len(inner):
+                offsets = None
             self._gather_chunk(inner, offsets, pos)
-            del inner  # one chunk inflated at a time
+
+    def _gather_group(
+        self, group: list[tuple[bytes, dict[int, npt.NDArray[np.int64]], int]]
+    ) -> bool:
+        """``_gather_indexed`` for consecutive chunks joined into one buffer; False: do them singly.
+
+        The per-call cost of numpy, not the bytes, is what gathering a 1 MB chunk costs: handing
+        each channel the messages of ~16 chunks in one call cuts that cost ~16-fold. The checks are
+        those of ``_gather_indexed``, made per record against the bounds of its own chunk; nothing
+        is handed over unless every record of every chunk passes them.
+        """
+        sizes = np.array([len(inner) for inner, _, _ in group], dtype=np.int64)
+        bases = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        parts: dict[int, tuple[list[npt.NDArray[np.int64]], list[int]]] = {}
+        for i, (_, by_channel, _) in enumerate(group):
+            for cid, o in by_channel.items():
+                if len(o):
+                    local, chunks = parts.setdefault(int(cid), ([], []))
+                    local.append(o)
+                    chunks.append(i)
+        total = int(sizes.sum())
+        # One buffer reused by every group: a fresh 16 MB per group costs its page faults.
+        if len(self._group_buffer) < total:
+            self._group_buffer = bytearray(total)
+        data = memoryview(self._group_buffer)[:total]
+        for (inner, _, _), base in zip(group, bases.tolist(), strict=True):
+            data[base : base + len(inner)] = inner
+        buf = np.frombuffer(data, dtype=np.uint8)
+        if len(buf) < _MESSAGE_HEAD:
+            return False
+        heads = _windows(buf, _MESSAGE_HEAD)
+        todo: list[tuple[Channel, npt.NDArray[np.int64], npt.NDArray[np.int64], Any]] = []
+        for cid, (local, chunks) in parts.items():
+            out = self._out(cid)
+            if out is None:
+                return False  # orphans: counted by the general path
+            counts = [len(o) for o in local]
+            which = np.repeat(np.asarray(chunks, dtype=np.int64), counts)
+            start, end = bases[which], bases[which] + sizes[which]
+            o = np.concatenate(local) + start
+            # In record order within each chunk (then across chunks too, as bases grow).
+            if len(o) > 1 and not bool((o[1:] > o[:-1]).all()):
+                return False
+            if not bool(((o >= start) & (o + _MESSAGE_HEAD <= end)).all()):
+                return False
+            head = heads[o]
+            length = np.ascontiguousarray(head[:, 1:9]).view("<u8").ravel()
+            channel = np.ascontiguousarray(head[:, 9:11]).view("<u2").ravel()
+            room = (end - o - 9).astype(np.uint64)  # > 0: o + HEAD <= end was checked
+            # uint64 compare: a damaged huge length must not wrap when made int64.
+            ok = (head[:, 0] == _OP_MESSAGE) & (channel == cid) & (length <= room)
+            if not bool(ok.all()) or not bool((length >= _MESSAGE_HEAD - 9).all()):
+                return False
+            todo.append((out, o, length.astype(np.int64) - (_MESSAGE_HEAD - 9), head))
+        for out, o, size, head in todo:
+            if out.mode in (Gather.SKIP, Gather.FAILED):
+                continue
+            log_ns = np.ascontiguousarray(head[:, 15:23]).view("<u8").ravel().astype(np.int64)
+            self._hand(out, data, buf, o, size, log_ns)
+        return True
 
     # -- sequential scan -----------------------------------------------------------------------
 
@@ -602,7 +728,7 @@ class McapWalker:
     def _hand(
         self,
         out: Channel,
-        data: bytes,
+        data: bytes | memoryview,
         buf: npt.NDArray[np.uint8],
         o: npt.NDArray[np.int64],
         s: npt.NDArray[np.int64],
@@ -634,7 +760,7 @@ class McapWalker:
         else:
             out.payload_parts.append(
                 [
-                    data[a + _MESSAGE_HEAD : a + _MESSAGE_HEAD + b]
+                    bytes(data[a + _MESSAGE_HEAD : a + _MESSAGE_HEAD + b])  # a copy, not a view
                     for a, b in zip(o.tolist(), s.tolist(), strict=True)
                 ]
             )
