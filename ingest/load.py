@@ -38,6 +38,7 @@ import shutil
 import tempfile
 import tomllib
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -61,6 +62,8 @@ from fahex_analysis.ingest.quiet import captured_output
 from fahex_analysis.ingest.timeline import clean_columns_stats
 from fahex_analysis.ingest.topics import TopicMap
 from fahex_analysis.lazytables import LazyTables, TableReader
+from fahex_analysis.schema import TABLES, Dtype, conform, conform_columns, empty_column
+from fahex_analysis.sources import Source as Source
 
 if TYPE_CHECKING:  # DataFrames are built for callers; ingesting and saving never need pandas
     import pandas as pd
@@ -78,25 +81,6 @@ _HASH_BLOCK = 1 << 20
 
 
 # --------------------------------------------------------------------------- sources
-
-
-@dataclasses.dataclass(frozen=True)
-class Source:
-    """One input log: where it is, what it is, and its content hash."""
-
-    path: Path
-    format: LogFormat
-    size: int
-    sha256: str
-
-    def record(self) -> dict[str, Any]:
-        """The ``Provenance.sources`` entry."""
-        return {
-            "path": str(self.path),
-            "size": self.size,
-            "sha256": self.sha256,
-            "format": str(self.format),
-        }
 
 
 def _hash_file(path: Path, digest: Any) -> int:
@@ -299,7 +283,7 @@ def _provenance_json(flightlog: FlightLog) -> dict[str, Any]:
         "tables": sorted(flightlog.tables),
         # What replay would need but the log lacks (ingest wrote the rest); informative only.
         "missing_tables": missing_tables(flightlog),
-        "provenance": dataclasses.asdict(flightlog.provenance),
+        "provenance": flightlog.provenance.record(),
     }
 
 
@@ -312,6 +296,8 @@ def _write_parquet(frame: Columns, path: Path) -> None:
     """
     import pyarrow.parquet as pq
 
+    # An empty or all-missing column is written in its declared dtype (schema.TABLES).
+    frame = conform_columns(path.stem, frame)
     dictionary = [c for c in frame.columns if frame[c].dtype.kind not in "fc"]
     table = frame.to_arrow()
     pq.write_table(table, str(path), compression="snappy", use_dictionary=dictionary or False)
@@ -324,8 +310,15 @@ def save_flightlog(flightlog: FlightLog, out_dir: Path) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
     tmp.chmod(0o755)  # mkdtemp creates 0700; ingest outputs are for sharing
     try:
-        for name in flightlog.tables:
-            _write_parquet(flightlog.columns(name), tmp / f"{name}.parquet")
+        # Two threads: pyarrow encodes and compresses without the GIL, and a run's tables are
+        # independent files (each written whole by one thread: the bytes do not depend on it).
+        with ThreadPoolExecutor(max_workers=2, thread_name_prefix="parquet") as pool:
+            written = [
+                pool.submit(_write_parquet, flightlog.columns(name), tmp / f"{name}.parquet")
+                for name in flightlog.tables
+            ]
+            for future in written:
+                future.result()
         with (tmp / PROVENANCE_FILE).open("w", encoding="utf-8") as stream:
             json.dump(_provenance_json(flightlog), stream, indent=1, sort_keys=True)
         _replace_dir(tmp, out_dir)
@@ -344,12 +337,13 @@ def _parquet_reader(directory: Path) -> TableReader:
         path = directory / f"{name}.parquet"
         try:
             if columns is None:
-                return pd.read_parquet(path, engine="pyarrow")
+                return conform(name, pd.read_parquet(path, engine="pyarrow"))
             import pyarrow.parquet as pq
 
             have = set(pq.read_schema(path).names)
             wanted = [c for c in columns if c in have]
-            return pd.read_parquet(path, engine="pyarrow", columns=wanted)
+            # Declared dtypes on read-back: an empty table saved as float64 reads as declared.
+            return conform(name, pd.read_parquet(path, engine="pyarrow", columns=wanted))
         except (OSError, ValueError) as exc:
             raise LogFormatError(
                 path, f"unreadable cached table ({exc}); delete {directory} or use --no-cache"
@@ -451,7 +445,11 @@ def read_saved_flightlog(directory: Path) -> FlightLog:
         run = None if meta["run"] is None else RunId(**meta["run"])
     except (TypeError, RunIdentityError) as exc:
         raise LogFormatError(meta_path, f"invalid run identity ({exc})") from exc
-    return FlightLog(tables=tables, run=run, provenance=Provenance(**meta["provenance"]))
+    try:
+        provenance = Provenance.from_record(meta["provenance"])
+    except (TypeError, ValueError) as exc:
+        raise LogFormatError(meta_path, f"invalid provenance ({exc})") from exc
+    return FlightLog(tables=tables, run=run, provenance=provenance)
 
 
 # --------------------------------------------------------------------------- run identity
@@ -613,8 +611,16 @@ def _finish_table(name: str, frame: Columns, origin_ns: int) -> Columns:
     canonical = TABLE_COLUMNS.get(name)
     order = rest if canonical is None else canonical[1:] + [c for c in rest if c not in canonical]
     out = Columns({"t": t}, n=len(frame))
+    spec = TABLES.get(name)
     for c in order:
-        out[c] = frame[c] if c in frame else np.full(len(frame), np.nan)
+        if c in frame:
+            out[c] = frame[c]
+            continue
+        dtype = spec.column(c).dtype if spec is not None else Dtype.FLOAT
+        # A column the reader did not give is missing: NaN, or None in a string column
+        # (an int or bool column cannot hold a missing value; NaN keeps it visibly absent).
+        fill = dtype if dtype in (Dtype.FLOAT, Dtype.STRING) else Dtype.FLOAT
+        out[c] = empty_column(fill, len(frame))
     return out
 
 
@@ -630,7 +636,7 @@ def _vicon_latency(tables: dict[str, Columns], provenance: Provenance) -> None:
 
 
 def _ingest(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[str]) -> FlightLog:
-    provenance = Provenance(sources=[s.record() for s in sources])
+    provenance = Provenance(sources=list(sources))
     primary_index = next((i for i, s in enumerate(sources) if s.format in ROS_FORMATS), 0)
     primary = sources[primary_index]
     ordered = [primary] + [s for i, s in enumerate(sources) if i != primary_index]
@@ -854,7 +860,7 @@ def load_flightlog(
                 cached, damaged = None, str(exc)  # rebuilt below, with a warning
             if cached is not None:
                 # Same contents, maybe other paths: report where the logs are now.
-                cached.provenance.sources = [s.record() for s in sources]
+                cached.provenance.sources = list(sources)
                 _check_required(cached, sources, required)
                 return _identified(cached, sources)
     try:
@@ -869,7 +875,7 @@ def load_flightlog(
             dataclasses.replace(s, size=size, sha256=sha)
             for s, (size, sha) in zip(sources, digests, strict=True)
         ]
-        flightlog.provenance.sources = [s.record() for s in sources]
+        flightlog.provenance.sources = list(sources)
     if entry is not None:
         try:  # the cache is optional: an unwritable one costs a warning, not the run
             entry.parent.mkdir(parents=True, exist_ok=True)

@@ -12,6 +12,7 @@ terminal or start a new line; outputs named after a log go through ``output_path
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import traceback
 import unicodedata
@@ -95,6 +96,18 @@ def internal_error(prog: str, exc: BaseException) -> str:
     )
 
 
+def pipe_closed() -> int:
+    """Exit code for a reader that went away (``fahex-… | head``): quiet, as a shell tool is.
+
+    Both streams are pointed at /dev/null so that the interpreter's final flush does not fail
+    too (either may be the broken one: progress goes to stderr, often piped with ``2>&1``).
+    """
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for stream in (sys.stdout, sys.stderr):
+        os.dup2(devnull, stream.fileno())
+    return 141  # 128 + SIGPIPE, what a shell reports for a command cut off by a pipe
+
+
 def run_command(
     prog: str,
     parser: argparse.ArgumentParser,
@@ -117,6 +130,8 @@ def run_command(
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return pipe_closed()
     except Exception as exc:  # a bug, not bad input: said so, traceback with --debug
         if getattr(args, "debug", False):
             raise

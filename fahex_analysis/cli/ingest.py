@@ -31,6 +31,7 @@ from fahex_analysis.cli.common import (
     add_log_options,
     internal_error,
     output_path,
+    pipe_closed,
     printable,
 )
 from fahex_analysis.cli.validate import (
@@ -90,7 +91,7 @@ def summarize(flightlog: FlightLog, stem: str) -> str:
     prov = flightlog.provenance
     lines = [f"{stem}: run {flightlog.run.stem if flightlog.run else 'unknown'}"]
     for source in prov.sources:
-        lines.append(f"  source {source['path']} ({source['format']}, {source['size']} bytes)")
+        lines.append(f"  source {source.path} ({source.format}, {source.size} bytes)")
     if prov.message_counts:
         topics = ", ".join(f"{k} {v}" for k, v in sorted(prov.message_counts.items()))
         lines.append(f"  topics: {topics}")
@@ -344,6 +345,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         print(f"{PROG}: {printable(str(exc))}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        return pipe_closed()
     except Exception as exc:  # a bug, not bad input: said so, traceback with --debug
         if args.debug:
             raise
