@@ -3,14 +3,15 @@
 This is the contract between ingest (which fills it), replay, metrics and report (which read it),
 and the simulator (which writes logs whose ingest must reproduce it exactly).
 Tables are pandas DataFrames, one row per sample, SI units, ``t`` in seconds (float64) on the
-run's common clock. Column lists live here once (``TABLE_COLUMNS``).
+run's common clock. The tables are declared once, in ``schema`` (columns, dtypes, units);
+``TABLE_COLUMNS`` and the other name lists here are views of that declaration.
 """
 
 from __future__ import annotations
 
 from collections.abc import MutableMapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, TypedDict
 
 # The identity grammar lives in ``identity``; re-exported here, where callers have found it.
 from fahex_analysis.identity import CONDITIONS as CONDITIONS
@@ -19,69 +20,47 @@ from fahex_analysis.identity import EXPERIMENTS as EXPERIMENTS
 from fahex_analysis.identity import LOG_SUFFIXES as LOG_SUFFIXES
 from fahex_analysis.identity import RunId as RunId
 from fahex_analysis.lazytables import LazyTables
+from fahex_analysis.schema import TABLES, empty_frame
+from fahex_analysis.sources import Source, SourceRecord
 
 if TYPE_CHECKING:  # pandas costs ~0.5 s to import; the commands' --help must not pay it
     import pandas as pd
 
     from fahex_analysis.columns import Columns
 
-_VEC3 = ("x", "y", "z")
+# The column lists are views of the one declaration (``schema.TABLES``: names, dtypes, units).
+CONTROLLER_COLUMNS: list[str] = TABLES["controller"].names
 
-
-def _cols(prefix: str, n: int) -> list[str]:
-    return [f"{prefix}_{i}" for i in range(1, n + 1)]
-
-
-CONTROLLER_COLUMNS: list[str] = [
-    "t",
-    "controller",
-    "rate_hz",
-    *[f"p_ref_{a}" for a in _VEC3],
-    *[f"v_ref_{a}" for a in _VEC3],
-    *[f"a_ref_{a}" for a in _VEC3],
-    "q_ref_w",
-    "q_ref_x",
-    "q_ref_y",
-    "q_ref_z",
-    *[f"w_ref_{a}" for a in _VEC3],
-    *[f"dw_ref_{a}" for a in _VEC3],
-    *_cols("nu", 6),
-    *_cols("u", 6),
-    *_cols("w_cmd", 6),
-    "saturated",
-    *_cols("noise", 6),
-    *_cols("y_dot0", 6),
-    *_cols("u0", 6),
-]
-
-TABLE_COLUMNS: dict[str, list[str]] = {
-    "pose": ["t", "x", "y", "z", "qw", "qx", "qy", "qz"],
-    "imu": ["t", "ax", "ay", "az", "gx", "gy", "gz"],
-    "esc": ["t", "rotor", "speed", "voltage", "current", "temperature"],
-    "state": ["t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz"],
-    "setpoint": ["t", "x", "y", "z", "qw", "qx", "qy", "qz"],
-    "controller": CONTROLLER_COLUMNS,
-    "events": ["t", "name", "detail"],
-    # Simulator ground truth (only in simulator logs, on /sim/... topics; never used by the
-    # pipeline's own computations, only by tests and truth comparisons).
-    "sim_state": ["t", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz"],
-    "sim_wrench": ["t", "fx", "fy", "fz", "mx", "my", "mz"],
-}
+TABLE_COLUMNS: dict[str, list[str]] = {n: s.names for n, s in TABLES.items() if not s.aux}
+"""Column names of the tables the stages use; ``sim_state``/``sim_wrench`` are simulator truth
+(only in simulator logs; used by tests and truth comparisons, never by the pipeline's numbers)."""
 
 # Tables only flight-controller logs give (no ROS topic, used by no stage): kept by ingest,
 # saved and read back like the others. ``rc_out``: servo/motor outputs (MAVLink
 # SERVO_OUTPUT_RAW, DataFlash RCOU), PWM µs per channel; only the channels a log uses are present.
-AUX_TABLE_COLUMNS: dict[str, list[str]] = {"rc_out": ["t", *_cols("ch", 16)]}
+AUX_TABLE_COLUMNS: dict[str, list[str]] = {n: s.names for n, s in TABLES.items() if s.aux}
 
 # Tables a FlightLog must have for replay; the others may be empty.
 REQUIRED_TABLES = ("pose", "imu", "esc", "state", "setpoint")
+
+
+class ProvenanceRecord(TypedDict, total=False):
+    """A ``Provenance`` as provenance.json holds it (its ``provenance`` object)."""
+
+    sources: list[SourceRecord]
+    message_counts: dict[str, int]
+    time_origin: float
+    clock_offsets: dict[str, dict[str, float]]
+    repairs: dict[str, int]
+    warnings: list[str]
+    metadata: dict[str, str]
 
 
 @dataclass
 class Provenance:
     """Where a FlightLog came from and what ingest did to it."""
 
-    sources: list[dict[str, Any]] = field(default_factory=list)  # path, size, sha256, format
+    sources: list[Source] = field(default_factory=list)  # the input logs
     message_counts: dict[str, int] = field(default_factory=dict)  # topic -> messages
     time_origin: float = 0.0  # seconds subtracted from source stamps (common clock origin)
     clock_offsets: dict[str, dict[str, float]] = field(default_factory=dict)
@@ -98,13 +77,43 @@ class Provenance:
         if n:
             self.repairs[key] = self.repairs.get(key, 0) + n
 
+    def label(self) -> str | None:
+        """The first source's path (a name for the log in messages), None without sources."""
+        return str(self.sources[0].path) if self.sources else None
+
+    def record(self) -> ProvenanceRecord:
+        """The JSON form (``provenance.json``'s ``provenance``): sources as plain objects."""
+        return ProvenanceRecord(
+            sources=[s.record() for s in self.sources],
+            message_counts=self.message_counts,
+            time_origin=self.time_origin,
+            clock_offsets=self.clock_offsets,
+            repairs=self.repairs,
+            warnings=self.warnings,
+            metadata=self.metadata,
+        )
+
+    @classmethod
+    def from_record(cls, record: ProvenanceRecord) -> Provenance:
+        """A Provenance from its JSON form (any saved folder's); ValueError when malformed.
+
+        Absent keys take their defaults; the other types are checked by the reader
+        (``ingest.load``) before.
+        """
+        return cls(
+            sources=[Source.from_record(s) for s in record.get("sources", [])],
+            message_counts=dict(record.get("message_counts", {})),
+            time_origin=float(record.get("time_origin", 0.0)),
+            clock_offsets=dict(record.get("clock_offsets", {})),
+            repairs=dict(record.get("repairs", {})),
+            warnings=list(record.get("warnings", [])),
+            metadata=dict(record.get("metadata", {})),
+        )
+
 
 def empty_table(name: str) -> pd.DataFrame:
-    """An empty table with the canonical columns of ``name``."""
-    import pandas as pd
-
-    columns = TABLE_COLUMNS.get(name) or AUX_TABLE_COLUMNS[name]
-    return pd.DataFrame({c: pd.Series(dtype="float64") for c in columns})
+    """An empty table with the declared columns and dtypes of ``name`` (``schema.TABLES``)."""
+    return empty_frame(name)
 
 
 @dataclass

@@ -8,25 +8,13 @@ which does not look at the magic again.
 from __future__ import annotations
 
 import struct
-from enum import StrEnum
 from pathlib import Path
 
 from fahex_analysis.errors import LogFormatError
 
-
-class LogFormat(StrEnum):
-    """The log formats ingest can read."""
-
-    MCAP = "mcap"
-    ROS1 = "ros1"  # ROS 1 bag (V2.0 record format)
-    ROS2 = "ros2"  # ROS 2 bag folder (metadata.yaml + sqlite3 or mcap storage)
-    SQLITE = "sqlite"  # a bare ROS 2 .db3 storage file
-    TLOG = "tlog"  # MAVLink telemetry log: 8-byte timestamp before every frame
-    DATAFLASH = "dataflash"  # ArduPilot DataFlash .bin
-    ULOG = "ulog"  # PX4 ULog
-
-
-ROS_FORMATS = frozenset({LogFormat.MCAP, LogFormat.ROS1, LogFormat.ROS2, LogFormat.SQLITE})
+# The formats are a core type (``provenance.sources`` carries them past ingest).
+from fahex_analysis.sources import ROS_FORMATS as ROS_FORMATS
+from fahex_analysis.sources import LogFormat as LogFormat
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _ROSBAG_MAGIC = b"#ROSBAG V2.0"

@@ -314,6 +314,7 @@ def _run_record(r: RunMetrics) -> dict[str, Any]:
     return {
         "run": r.run.run,
         "stem": r.run.stem,
+        "reference": str(r.reference),  # controller (reference model) or setpoint
         "window": _window_record(r.window),
         "n_samples": r.n_samples,
         "n_nan": r.n_nan,

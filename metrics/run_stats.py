@@ -41,6 +41,7 @@ from fahex_analysis.metrics.signals import (
     SIGNAL_NAMES,
     SIGNAL_UNITS,
     ErrorSignals,
+    ReferenceSource,
     error_signals,
     log_label,
     wrap_deg,
@@ -136,6 +137,8 @@ class RunMetrics:
     steps: tuple[Window, ...] = ()
     loads: tuple[Window, ...] = ()
     gusts: tuple[Window, ...] = ()
+    # What the errors were taken against: the controller's reference model, else the setpoint.
+    reference: ReferenceSource = ReferenceSource.CONTROLLER
     e_lon_samples: FloatArray = field(default_factory=lambda: np.empty(0), compare=False)
     e_pos_samples: FloatArray = field(default_factory=lambda: np.empty(0), compare=False)
 
@@ -337,6 +340,7 @@ def run_metrics(
         steps=tuple(step_windows(log, win, steps=sp_steps)),
         loads=tuple(load_windows(log, detected=detected_loads, within=win)),
         gusts=tuple(gust_windows(log, detected=detected_gusts, within=win)),
+        reference=sig.reference,
         e_lon_samples=_readonly(sig.e_lon[use]),
         e_pos_samples=_readonly(sig.e_pos[use]),
     )

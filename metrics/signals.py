@@ -12,20 +12,25 @@ Conventions (pinned by ``tests/test_metrics.py``):
   ZYX (yaw–pitch–roll) Euler angles ``e_roll, e_pitch, e_yaw`` in degrees wrapped to (−180, 180];
   ``e_lon = √(e_roll² + e_pitch²)``. Because the error is taken on rotations, ``q`` and ``−q`` and
   yaw 370° vs 10° give zero error.
-- The reference at a pose sample is the controller's latest reference at or before it
-  (``fahex_analysis.asof``, replay's rule too; no interpolation): no look-ahead across a step.
+- The reference (:class:`ReferenceSource`, chosen by :func:`reference_source`) is the
+  controller's reference-model output (``controller.p_ref_*``, ``q_ref_*``) when the log has it,
+  else the commanded setpoint (``setpoint.x…z``, ``qw…qz``; docs/metrics.md#reference). At a pose
+  sample it is the latest one at or before it (``fahex_analysis.asof``, replay's rule too; no
+  interpolation): no look-ahead across a step.
 - Samples with a non-finite value or a zero-norm quaternion (pose or reference), and pose samples
-  before the first controller tick (no reference yet), are *invalid*: their signals are NaN and
+  before the first reference sample (no reference yet), are *invalid*: their signals are NaN and
   ``valid`` is False. Windows count them (``n_nan``) and exclude them from statistics.
 
 Public API: :func:`error_signals` → :class:`ErrorSignals` (arrays over all pose samples, with
-``.to_pandas()`` for plots), :func:`euler_zyx_deg`, :func:`quat_multiply_wxyz`,
-:func:`rotation_from_wxyz` (the SciPy boundary), :func:`wrap_deg`.
+``.to_pandas()`` for plots), :func:`reference_source`, :class:`ReferenceSource`,
+:func:`euler_zyx_deg`, :func:`quat_multiply_wxyz`, :func:`rotation_from_wxyz` (the SciPy
+boundary), :func:`wrap_deg`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
@@ -51,6 +56,22 @@ REFERENCE_COLUMNS = (
     "q_ref_z",
 )
 
+SETPOINT_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
+
+
+class ReferenceSource(StrEnum):
+    """What the tracking errors are taken against (docs/metrics.md#reference)."""
+
+    CONTROLLER = "controller"  # the reference model's output, as the controller tracked it
+    SETPOINT = "setpoint"  # the commanded pose, held from one change to the next
+
+
+# The table and its columns (t, position xyz, quaternion wxyz) each reference is read from.
+REFERENCE_TABLES: dict[ReferenceSource, tuple[str, tuple[str, ...]]] = {
+    ReferenceSource.CONTROLLER: ("controller", REFERENCE_COLUMNS),
+    ReferenceSource.SETPOINT: ("setpoint", SETPOINT_COLUMNS),
+}
+
 # Metric names (docs/report.md#identifiers) of the per-sample signals, and their units.
 SIGNAL_NAMES = ("dx", "dy", "dz", "e_roll", "e_pitch", "e_yaw", "e_lon", "e_pos")
 SIGNAL_UNITS: dict[str, str] = {
@@ -67,10 +88,9 @@ SIGNAL_UNITS: dict[str, str] = {
 
 def log_label(log: FlightLog) -> str:
     """A name for a log in error messages: its source path, else its run stem."""
-    if log.provenance.sources:
-        path = log.provenance.sources[0].get("path")
-        if path:
-            return str(path)
+    label = log.provenance.label()
+    if label is not None:
+        return label
     if log.run is not None:
         return log.run.stem
     return "<flight log>"
@@ -130,6 +150,29 @@ def _readonly(a: FloatArray | BoolArray) -> None:
     a.setflags(write=False)
 
 
+def _has_reference(log: FlightLog, source: ReferenceSource) -> bool:
+    """Whether ``log`` has rows of ``source``'s table with all its columns (reads only those)."""
+    table, columns = REFERENCE_TABLES[source]
+    if table not in log.tables:
+        return False
+    frame = log.table(table, columns)
+    return len(frame) > 0 and all(c in frame.columns for c in columns)
+
+
+def reference_source(log: FlightLog) -> ReferenceSource:
+    """The reference the tracking errors of ``log`` are taken against.
+
+    The controller's reference model output when the log has a controller table with it (the
+    simulator's, the lab recorder's logs); else the setpoint (a log of another recorder).
+    Raises ``MissingSignalError`` when it has neither.
+    """
+    for source in (ReferenceSource.CONTROLLER, ReferenceSource.SETPOINT):
+        if _has_reference(log, source):
+            return source
+    available = [name for name, t in log.tables.items() if len(t)]
+    raise MissingSignalError(log_label(log), "controller or setpoint", available)
+
+
 @dataclass(frozen=True, eq=False)
 class ErrorSignals:
     """Per-pose-sample error signals of one run; arrays of shape (N,), NaN where invalid.
@@ -154,6 +197,7 @@ class ErrorSignals:
     ref_roll: FloatArray
     ref_pitch: FloatArray
     ref_yaw: FloatArray
+    reference: ReferenceSource = ReferenceSource.CONTROLLER  # what e_p and e_q are taken against
     dx: FloatArray = field(init=False)
     dy: FloatArray = field(init=False)
     dz: FloatArray = field(init=False)
@@ -167,7 +211,9 @@ class ErrorSignals:
         object.__setattr__(self, "e_pos", np.sqrt(self.ex**2 + self.ey**2 + self.ez**2))
         object.__setattr__(self, "e_lon", np.hypot(self.e_roll, self.e_pitch))
         for name in self.__dataclass_fields__:
-            _readonly(getattr(self, name))
+            value = getattr(self, name)
+            if isinstance(value, np.ndarray):
+                _readonly(value)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -211,19 +257,23 @@ def _finite_quat_mask(q: FloatArray) -> BoolArray:
     return np.asarray(np.isfinite(q).all(axis=1) & (norm > 1e-9), dtype=np.bool_)
 
 
-def error_signals(log: FlightLog) -> ErrorSignals:
-    """Error signals at every pose sample with the controller reference as-of each sample.
+def error_signals(log: FlightLog, reference: ReferenceSource | None = None) -> ErrorSignals:
+    """Error signals at every pose sample with the reference as-of each sample.
 
-    Reads ``pose`` and ``controller`` (t, p_ref_*, q_ref_*); raises ``MissingSignalError`` when
-    either is absent or lacks a column. Pose rows are sorted by time (stable) first.
+    Reads ``pose`` and the reference (``reference``, default :func:`reference_source`: the
+    controller's t, p_ref_*, q_ref_*, else the setpoint's t, x…z, qw…qz); raises
+    ``MissingSignalError`` when either is absent or lacks a column. Pose rows are sorted by
+    time (stable) first.
     """
     pose = _require(log, "pose", POSE_COLUMNS)
-    ctrl = _require(log, "controller", REFERENCE_COLUMNS)
+    source = reference if reference is not None else reference_source(log)
+    table, columns = REFERENCE_TABLES[ReferenceSource(source)]
+    ctrl = _require(log, table, columns)
 
     pose_arr = _columns(pose, POSE_COLUMNS)
     if not np.all(np.diff(pose_arr[:, 0]) >= 0.0):
         pose_arr = pose_arr[np.argsort(pose_arr[:, 0], kind="stable")]
-    ref_arr = _columns(ctrl, REFERENCE_COLUMNS)
+    ref_arr = _columns(ctrl, columns)
     ref_arr = ref_arr[np.isfinite(ref_arr[:, 0])]
     if not np.all(np.diff(ref_arr[:, 0]) >= 0.0):
         ref_arr = ref_arr[np.argsort(ref_arr[:, 0], kind="stable")]
@@ -279,4 +329,5 @@ def error_signals(log: FlightLog) -> ErrorSignals:
         ref_roll=ref_angles[:, 0].copy(),
         ref_pitch=ref_angles[:, 1].copy(),
         ref_yaw=ref_angles[:, 2].copy(),
+        reference=ReferenceSource(source),
     )

@@ -55,9 +55,9 @@ U_COLUMNS = tuple(f"u_{i}" for i in range(1, 7))
 
 def log_label(flightlog: FlightLog) -> str:
     """A name for error messages: the first source file, else the run stem."""
-    sources = flightlog.provenance.sources
-    if sources and "path" in sources[0]:
-        return str(sources[0]["path"])
+    label = flightlog.provenance.label()
+    if label is not None:
+        return label
     return flightlog.run.stem if flightlog.run is not None else "<flightlog>"
 
 

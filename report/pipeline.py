@@ -11,14 +11,15 @@ and writes the report atomically: no log is loaded or replayed twice. ``campaign
 the numbers alone (``--check``), computed once and handed to ``build_report``. Both record their
 stages' wall times (``LogAnalysis.timings``, ``ReportBuild.timings``).
 
-Each output asks only for the tables it uses: the tracking metrics and their figures need pose
-and the controller's reference; the replay-based outputs (residuals, windows detected from the
-disturbance wrench, the replay figures) need what the controllers read (``REPLAY_TABLES``:
-state, imu, esc, setpoint) and a controller table. A run lacking the latter gets its metrics,
-and every output it could not give is a ``SkippedOutput`` (run, output, reason), listed on the
-console, in metrics.json (``skipped_outputs``) and in index.html. A run is refused only when
-its metrics cannot be computed (no pose, no reference); ``required`` (``--strict``) restores
-the all-or-nothing ingest.
+Each output asks only for the tables it uses: the tracking metrics and their figures need pose and
+a reference — the controller's reference model, else the setpoint (``reference`` per run in
+metrics.json, docs/metrics.md#reference); the replay-based outputs (residuals, windows detected
+from the disturbance wrench, the replay figures) need what the controllers read (``REPLAY_TABLES``:
+state, imu, esc, setpoint) and a controller table. A run lacking the latter gets its metrics, and
+every output it could not give is a ``SkippedOutput`` (run, output, reason), listed on the console,
+in metrics.json (``skipped_outputs``) and in index.html. A run is refused only when its metrics
+cannot be computed (no pose, no controller or setpoint); ``required`` (``--strict``) restores the
+all-or-nothing ingest.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from fahex_analysis.identity import run_id_from_name
 from fahex_analysis.ingest.load import group_by_run, load_flightlog
 from fahex_analysis.ingest.topics import TopicMap
 from fahex_analysis.metrics import CampaignMetrics, RunMetrics, error_signals, run_metrics
+from fahex_analysis.metrics.compare import COMPARE_COLUMNS
 from fahex_analysis.metrics.signals import ErrorSignals, log_label
 from fahex_analysis.metrics.windows import Window as MetricWindow
 from fahex_analysis.replay import (
@@ -76,8 +78,10 @@ class SkippedOutput(NamedTuple):
         return self._asdict()
 
 
-# What the tracking metrics (and their figures) read: the pose and the controller's reference.
-METRIC_TABLES = ("pose", "controller")
+# What the tracking metrics (and their figures) read: the pose and a reference, the
+# controller's (its reference model) or else the setpoint (``metrics.reference_source``).
+METRIC_TABLES = ("pose",)
+REFERENCE_TABLES = ("controller", "setpoint")
 
 
 class NotAnalysableError(MissingSignalError):
@@ -90,7 +94,8 @@ class NotAnalysableError(MissingSignalError):
         unnamed = "" if run else "; nor a run identity (exp<N>_<controller>_<condition>_run<NN>)"
         self.args = (
             f"{path}: no {', '.join(missing)} table{plural}: no tracking metrics (they need "
-            f"pose and the controller's reference){unnamed}; tables present: {listing}",
+            f"pose and a reference: the controller's or the setpoint){unnamed}; "
+            f"tables present: {listing}",
         )
 
 
@@ -184,7 +189,7 @@ class LogAnalysis:
     warnings: tuple[str, ...]
     paths: tuple[Path, ...] = ()
     residual: dict[str, object] | None = None  # replay of the flown controller vs the log
-    detected: tuple[tuple[str, float, float], ...] = ()  # windows found by replay, not events
+    detected: tuple[Window, ...] = ()  # windows found by replay, not events
     timings: dict[str, float] = field(default_factory=dict)  # stage → wall seconds
     skipped: tuple[SkippedOutput, ...] = ()  # outputs this run's log cannot give
 
@@ -211,7 +216,7 @@ def _shading(windows: Sequence[MetricWindow]) -> tuple[Window, ...]:
     out: list[Window] = []
     for w in windows:
         label = str(w.axis) if w.axis is not None else str(w.kind)
-        out.append((label, float(w.t_start), float(w.t_end)))
+        out.append(Window(label, float(w.t_start), float(w.t_end)))
     return tuple(out)
 
 
@@ -240,6 +245,8 @@ def analyse_flightlog(
     from the replay already made when there is one.
     """
     missing = [name for name in METRIC_TABLES if name not in log.tables]
+    if not any(name in log.tables for name in REFERENCE_TABLES):
+        missing.append(" or ".join(REFERENCE_TABLES))
     if missing:  # before the identity: a foreign log learns what it lacks, not only its name
         raise NotAnalysableError(log_label(log), missing, list(log.tables), log.run is not None)
     if log.run is None:
@@ -251,7 +258,7 @@ def analyse_flightlog(
         )
     run = log.run
     residual: dict[str, object] | None = None
-    detected: list[tuple[str, float, float]] = []
+    detected: list[Window] = []
     loads = gusts = None
     detect = (run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off"))) or (
         run.experiment == "exp3" and not _has_events(log, ("gust_on", "gust_off"))
@@ -273,10 +280,10 @@ def analyse_flightlog(
             residual = residual_report(flown, run.controller).summary()
         if run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off")):
             loads = detect_windows(disturbance_wrench(flown, calibrate=True), "load")
-            detected = [("load", float(w.t_start), float(w.t_end)) for w in loads]
+            detected = [Window("load", float(w.t_start), float(w.t_end)) for w in loads]
         if run.experiment == "exp3" and not _has_events(log, ("gust_on", "gust_off")):
             gusts = detect_windows(disturbance_wrench(flown, calibrate=True), "gust")
-            detected = [("gust", float(w.t_start), float(w.t_end)) for w in gusts]
+            detected = [Window("gust", float(w.t_start), float(w.t_end)) for w in gusts]
     timings["replay"] = time.perf_counter() - start
     start = time.perf_counter()
     signals = error_signals(log)  # computed once for the numbers and for the plots
@@ -342,7 +349,7 @@ def analyse_log(
         required=required,
     )
     read_s = time.perf_counter() - start
-    hashes = {Path(str(s["path"])).name: str(s["sha256"]) for s in log.provenance.sources}
+    hashes = {s.path.name: s.sha256 for s in log.provenance.sources}
     analysis = analyse_flightlog(
         log,
         hashes,
@@ -654,20 +661,11 @@ def build_report(
     return ReportBuild(paths, metrics_df, campaign, log_hashes, warnings, timings, skipped)
 
 
-# What metrics.json keeps of a comparison row: its key and the numbers only it has. GEO's and
-# INDI's values (and run counts) are the ``metrics`` rows of the same case and statistic.
-COMPARISON_KEYS = (
-    "experiment",
-    "condition",
-    "metric",
-    "statistic",
-    "diff",
-    "ci_low",
-    "ci_high",
-    "p_value",
-    "boot_low",
-    "boot_high",
-)
+# What metrics.json keeps of a comparison row (``compare.COMPARE_COLUMNS``): its key and the
+# numbers only it has. GEO's and INDI's values, run counts and unit are the ``metrics`` rows of
+# the same case and statistic; the confidence level is in ``comparison_method``.
+_STORED_ELSEWHERE = frozenset({"unit", "geo", "indi", "n_geo", "n_indi", "confidence"})
+COMPARISON_KEYS = tuple(c for c in COMPARE_COLUMNS if c not in _STORED_ELSEWHERE)
 
 COMPARISON_METHOD = {
     "difference": "indi - geo of run-level values",
@@ -827,7 +825,7 @@ def _replay_figures(
         rep = representatives[exp2[0]]
         data = data_of(exp2[0])
         if usable(rep.run, data, "disturbance_exp2") and data.wrench is not None:
-            loads = [w for w in rep.windows if w[0] == "load"]
+            loads = [w for w in rep.windows if w.label == "load"]
             figures["disturbance_exp2"] = ExtraFigure(
                 figure_disturbance(data.wrench, loads, title=rep.run.stem),
                 f"Disturbance wrench estimated by replay (INDI's filtered measurements, c_f "

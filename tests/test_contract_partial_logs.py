@@ -175,5 +175,7 @@ def test_real_logs_ingest_without_flags_and_report_says_what_it_cannot(
     lines = [line for line in err.splitlines() if line.startswith("fahex-report: skipped: ")]
     assert len(lines) == len(REAL_NAMES)
     assert all(
-        "no tracking metrics (they need pose and the controller's reference)" in x for x in lines
+        "no tracking metrics (they need pose and a reference: the controller's or the setpoint)"
+        in x
+        for x in lines
     )

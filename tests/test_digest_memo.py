@@ -42,7 +42,7 @@ def test_unchanged_log_is_hashed_once_changed_log_again(
     second = load_flightlog(log, cache_dir=cache)
     assert len(calls) == 1  # the second load found the hash in the memo
     want = hashlib.sha256(log.read_bytes()).hexdigest()
-    assert first.provenance.sources[0]["sha256"] == second.provenance.sources[0]["sha256"] == want
+    assert first.provenance.sources[0].sha256 == second.provenance.sources[0].sha256 == want
     # Same size, same mtime, one byte different: ctime moved, so it is hashed again.
     stat = log.stat()
     data = bytearray(log.read_bytes())

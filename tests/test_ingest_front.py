@@ -21,6 +21,7 @@ from fahex_analysis.ingest.load import (
 )
 from fahex_analysis.ingest.timeline import clean_table_stats
 from fahex_analysis.logformat.tlog_writer import write_run_tlog
+from fahex_analysis.sources import Source
 
 START_NS = 1_700_000_000_123_456_789
 
@@ -180,8 +181,8 @@ def test_load_tlog_run_identity_time_and_units(tmp_path: Path) -> None:
     assert fl.provenance.time_origin == pytest.approx(42.0)
     np.testing.assert_allclose(np.diff(fl.imu["t"]), 0.002 * (1 + 20e-6), atol=1.1e-6)
     np.testing.assert_allclose(fl.imu["az"], 9.81, rtol=1e-6)  # FLU: specific force up
-    assert fl.provenance.sources[0]["format"] == "tlog"
-    assert fl.provenance.sources[0]["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert fl.provenance.sources[0].format == "tlog"
+    assert fl.provenance.sources[0].sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
     assert "setpoint" not in fl.tables
     assert any("no 'setpoint'" in w for w in fl.provenance.warnings)
 
@@ -261,7 +262,7 @@ def test_save_and_read_round_trip_lossless(tmp_path: Path) -> None:
         "controller": pd.DataFrame({"t": [0.0], "controller": ["indi"], "saturated": [True]}),
     }
     prov = Provenance(
-        sources=[{"path": "/x.mcap", "size": 3, "sha256": "ab", "format": "mcap"}],
+        sources=[Source(Path("/x.mcap"), LogFormat.MCAP, 3, "ab")],
         repairs={"imu.gaps": 2},
         warnings=["w"],
         metadata={"seed": "7"},

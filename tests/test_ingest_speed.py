@@ -176,8 +176,8 @@ def test_no_cache_ingest_records_the_file_hash(log: Path, tmp_path: Path) -> Non
     flightlog = load_flightlog(log, use_cache=False)
     (source,) = flightlog.provenance.sources
     data = log.read_bytes()
-    assert source["sha256"] == hashlib.sha256(data).hexdigest()
-    assert source["size"] == len(data)
+    assert source.sha256 == hashlib.sha256(data).hexdigest()
+    assert source.size == len(data)
     empty = tmp_path / "exp1_geo_nominal_run02.mcap"
     empty.write_bytes(b"")
     with pytest.raises(Exception, match="empty"):

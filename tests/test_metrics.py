@@ -230,7 +230,9 @@ def test_missing_inputs_are_clear_errors() -> None:
     t, p, q, _ = hover(50)
     log = make_log(t, p, q)
     del log.tables["controller"]
-    with pytest.raises(MissingSignalError, match="controller"):
+    assert error_signals(log).reference == "setpoint"  # issue 10: the setpoint is a reference
+    del log.tables["setpoint"]
+    with pytest.raises(MissingSignalError, match="controller or setpoint"):
         error_signals(log)
     with pytest.raises(ConfigError, match="no run identity"):
         run_metrics(make_log(t, p, q, run=None))

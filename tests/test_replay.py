@@ -177,7 +177,7 @@ def test_cli_writes_outputs(logs: dict[str, FlightLog], tmp_path: Path) -> None:
 
     from fahex_analysis.cli.replay import main
 
-    log_path = Path(logs["exp2"].provenance.sources[0]["path"])
+    log_path = logs["exp2"].provenance.sources[0].path
     out = tmp_path / "out"
     rc = main([str(log_path), "--controller", "indi", "--out", str(out), "--mcap",
                str(tmp_path / "rep.mcap"), "--plot"])  # fmt: skip
@@ -213,7 +213,7 @@ def _cli_run(log: FlightLog, out: Path, *extra: str) -> dict[str, object]:
 
     from fahex_analysis.cli.replay import main
 
-    path = Path(log.provenance.sources[0]["path"])
+    path = log.provenance.sources[0].path
     assert main([str(path), "--out", str(out), *extra]) == 0
     summary: dict[str, object] = json.loads((out / "summary.json").read_text())
     return summary

@@ -8,17 +8,18 @@ Examples::
     fahex-report logs --write-expected data/expected/ci.json --no-report
     fahex-report logs --check data/expected/ci.json       # exit 1 and a diff table on drift
     fahex-ingest logs --out tables && fahex-report tables # saved FlightLog folders: same numbers
+    fahex-report --compare LOG REFLOWN.mcap --out cmp    # two runs, metric by metric
 
 A log is a file, a ROS 2 bag folder or a saved FlightLog folder (fahex-ingest's DIR/<run>, with
-provenance.json); a folder of saved runs is searched like a folder of logs. Each output asks
-only for the tables it uses: the tracking metrics need pose and the controller's reference; the
-replay-based outputs (--residuals, windows detected by replay, the replay figures) also need
-state, imu, esc and setpoint. A log lacking those gets its metrics, and each output it cannot
-give is named with the reason (console, metrics.json "skipped_outputs", index.html "Not
-computed"). A run that cannot be analysed at all (broken log, no pose or reference, empty
-window) is skipped with a one-line message and listed in metrics.json. ``--strict`` is the old
-all-or-nothing behaviour (CI): every run must have pose, imu, esc, state and setpoint, and any
-run that fails exits 2.
+provenance.json); a folder of saved runs is searched like a folder of logs. Each output asks only
+for the tables it uses: the tracking metrics need pose and a reference (the controller's, else the
+setpoint); the replay-based outputs (--residuals, windows detected by replay, the replay figures)
+also need state, imu, esc and setpoint. A log lacking those gets its metrics, and each output it
+cannot give is named with the reason (console, metrics.json "skipped_outputs", index.html "Not
+computed"). A run that cannot be analysed at all (broken log, no pose or reference, empty window)
+is skipped with a one-line message and listed in metrics.json. ``--strict`` is the old
+all-or-nothing behaviour (CI): every run must have pose, imu, esc, state and setpoint, and any run
+that fails exits 2.
 
 The files of one run sit in one folder and share a stem (``run01.mcap`` + ``run01.tlog``).
 Same-named logs in different folders are different flights, never merged: ``fahex-report monday
@@ -358,8 +359,13 @@ def _report(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``fahex-report``."""
-    return run_command(PROG, build_parser(), _body, argv)
+    """Entry point of ``fahex-report`` (``--compare FLOWN REFLOWN``: see ``cli/refly.py``)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if "--compare" in args[: args.index("--") if "--" in args else len(args)]:
+        from fahex_analysis.cli.refly import compare_main
+
+        return compare_main(args)
+    return run_command(PROG, build_parser(), _body, args)
 
 
 if __name__ == "__main__":

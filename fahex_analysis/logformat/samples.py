@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from fahex_analysis.flightlog import CONTROLLER_COLUMNS, TABLE_COLUMNS
+from fahex_analysis.schema import table_frame
 
 RATES_HZ = {"pose": 250.0, "imu": 500.0, "esc": 500.0, "state": 500.0, "controller": 500.0}
 
@@ -33,7 +34,8 @@ def random_run_tables(
     tables: dict[str, pd.DataFrame] = {}
     t = _times(duration_s, RATES_HZ["pose"])
     q = _unit_quaternions(rng, len(t))
-    tables["pose"] = pd.DataFrame(
+    tables["pose"] = table_frame(
+        "pose",
         {
             "t": t,
             "x": rng.normal(size=len(t)),
@@ -44,16 +46,16 @@ def random_run_tables(
             "qy": q[:, 2],
             "qz": q[:, 3],
         },
-        columns=TABLE_COLUMNS["pose"],
     )
     t = _times(duration_s, RATES_HZ["imu"])
     imu = {"t": t}
     imu.update({c: rng.normal(size=len(t)) for c in TABLE_COLUMNS["imu"][1:]})
-    tables["imu"] = pd.DataFrame(imu, columns=TABLE_COLUMNS["imu"])
+    tables["imu"] = table_frame("imu", imu)
 
     t = _times(duration_s, RATES_HZ["esc"])
     n = len(t)
-    tables["esc"] = pd.DataFrame(
+    tables["esc"] = table_frame(
+        "esc",
         {
             "t": np.repeat(t, 6),
             "rotor": np.tile(np.arange(1, 7, dtype=np.int64), n),
@@ -62,7 +64,6 @@ def random_run_tables(
             "current": rng.uniform(0.5, 20.0, 6 * n),
             "temperature": rng.uniform(25.0, 60.0, 6 * n),
         },
-        columns=TABLE_COLUMNS["esc"],
     )
     for name in ("state", "sim_state") if sim else ("state",):
         t = _times(duration_s, RATES_HZ["state"])
@@ -71,16 +72,17 @@ def random_run_tables(
         state.update({c: rng.normal(size=len(t)) for c in ("x", "y", "z", "vx", "vy", "vz")})
         state.update({"qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3]})
         state.update({c: rng.normal(size=len(t)) for c in ("wx", "wy", "wz")})
-        tables[name] = pd.DataFrame(state, columns=TABLE_COLUMNS[name])
+        tables[name] = table_frame(name, state)
     if sim:
         t = _times(duration_s, RATES_HZ["state"])
         wrench = {"t": t}
         wrench.update({c: rng.normal(size=len(t)) for c in TABLE_COLUMNS["sim_wrench"][1:]})
-        tables["sim_wrench"] = pd.DataFrame(wrench, columns=TABLE_COLUMNS["sim_wrench"])
+        tables["sim_wrench"] = table_frame("sim_wrench", wrench)
 
     t_sp = np.array([0.0, duration_s / 3, 2 * duration_s / 3])
     q = _unit_quaternions(rng, len(t_sp))
-    tables["setpoint"] = pd.DataFrame(
+    tables["setpoint"] = table_frame(
+        "setpoint",
         {
             "t": t_sp,
             "x": [0.0, 1.0, 1.0],
@@ -91,7 +93,6 @@ def random_run_tables(
             "qy": q[:, 2],
             "qz": q[:, 3],
         },
-        columns=TABLE_COLUMNS["setpoint"],
     )
     t = _times(duration_s, RATES_HZ["controller"])
     ctrl: dict[str, object] = {
@@ -102,13 +103,13 @@ def random_run_tables(
     for c in CONTROLLER_COLUMNS[3:]:
         ctrl[c] = rng.normal(size=len(t))
     ctrl["saturated"] = rng.random(len(t)) < 0.1
-    tables["controller"] = pd.DataFrame(ctrl, columns=CONTROLLER_COLUMNS)
-    tables["events"] = pd.DataFrame(
+    tables["controller"] = table_frame("controller", ctrl)
+    tables["events"] = table_frame(
+        "events",
         {
             "t": [0.0, duration_s / 3, duration_s / 2, duration_s - 0.002],
             "name": ["experiment_start", "step", "gust_on", "experiment_end"],
             "detail": ["", "x +1 m", "3.0 m/s from 90°", ""],
         },
-        columns=TABLE_COLUMNS["events"],
     )
     return tables

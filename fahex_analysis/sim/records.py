@@ -13,7 +13,8 @@ from fahex_analysis import __version__
 from fahex_analysis.control.controller import ControllerOutput
 from fahex_analysis.control.reference import Reference
 from fahex_analysis.esc_layout import esc_long
-from fahex_analysis.flightlog import CONTROLLER_COLUMNS, TABLE_COLUMNS
+from fahex_analysis.flightlog import CONTROLLER_COLUMNS
+from fahex_analysis.schema import TABLES, table_frame
 from fahex_analysis.sim.disturbance import jet_speed_field
 from fahex_analysis.sim.params import SimParams
 from fahex_analysis.sim.scenario import RunSpec, Scenario
@@ -93,11 +94,11 @@ def collect_run(
     """Tables of run ``i`` of the batch, in the FlightLog layout."""
     t_imu = _times(len(imu_log), imu_div, step_ns)
     tables: dict[str, pd.DataFrame] = {}
-    tables["imu"] = _frame(TABLE_COLUMNS["imu"], t_imu, imu_log[:, i])
-    tables["pose"] = _frame(TABLE_COLUMNS["pose"], pose_t_ns / 1e9, pose_log[:, i])
-    tables["state"] = _frame(TABLE_COLUMNS["state"], t_imu, state_log[:, i])
-    tables["sim_state"] = _frame(TABLE_COLUMNS["sim_state"], t_imu, truth_log[:, i])
-    tables["sim_wrench"] = _frame(TABLE_COLUMNS["sim_wrench"], t_imu, wrench_log[:, i])
+    tables["imu"] = _frame("imu", t_imu, imu_log[:, i])
+    tables["pose"] = _frame("pose", pose_t_ns / 1e9, pose_log[:, i])
+    tables["state"] = _frame("state", t_imu, state_log[:, i])
+    tables["sim_state"] = _frame("sim_state", t_imu, truth_log[:, i])
+    tables["sim_wrench"] = _frame("sim_wrench", t_imu, wrench_log[:, i])
 
     # ESC long form; voltage/current/temperature are plausible telemetry, float32 like the message.
     t_esc = _times(len(esc_rpm_log), esc_div, step_ns)
@@ -118,10 +119,10 @@ def collect_run(
             "temperature": temperature.astype(np.float64),
         },
     )
-    tables["esc"] = pd.DataFrame(esc, columns=TABLE_COLUMNS["esc"])
+    tables["esc"] = table_frame("esc", esc)
 
     tables["setpoint"] = _frame(
-        TABLE_COLUMNS["setpoint"],
+        "setpoint",
         scenario.setpoint_t,
         np.concatenate((scenario.setpoint_p, scenario.setpoint_q), axis=1),
     )
@@ -134,12 +135,13 @@ def collect_run(
     if spec.gust:
         events += _gust_events(t_imu, truth_log[:, i, :3], sim)
         events.sort(key=lambda e: e[0])
-    tables["events"] = pd.DataFrame(
+    tables["events"] = table_frame(
+        "events",
         {
             "t": np.array([e[0] for e in events], dtype=float),
             "name": [e[1] for e in events],
             "detail": [e[2] for e in events],
-        }
+        },
     )
 
     ctrl = tables["controller"]
@@ -176,11 +178,12 @@ def collect_run(
     return SimResult(spec, tables, metadata, start_ns_of(spec), summary)
 
 
-def _frame(columns: list[str], t: Array, values: Array) -> pd.DataFrame:
-    data = {"t": np.asarray(t, dtype=float)}
-    for j, col in enumerate(columns[1:]):
+def _frame(name: str, t: Array, values: Array) -> pd.DataFrame:
+    """Table ``name`` from its stamps and the (N, k) values of its other columns, in order."""
+    data: dict[str, object] = {"t": np.asarray(t, dtype=float)}
+    for j, col in enumerate(TABLES[name].names[1:]):
         data[col] = np.ascontiguousarray(values[:, j], dtype=float)
-    return pd.DataFrame(data)
+    return table_frame(name, data)
 
 
 def stack_outputs(outputs: list[ControllerOutput]) -> dict[str, Array]:
@@ -213,7 +216,7 @@ def _controller_frame(
     ):
         for j in range(6):
             data[f"{prefix}_{j + 1}"] = np.ascontiguousarray(block[:, j])
-    return pd.DataFrame(data)[CONTROLLER_COLUMNS]
+    return table_frame("controller", data)
 
 
 def _gust_events(t: Array, p_true: Array, sim: SimParams) -> list[tuple[float, str, str]]:
