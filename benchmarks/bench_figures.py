@@ -10,15 +10,18 @@ of making each figure, in one run so the columns compare:
 
 - "full", the report before issue 14: every sample (``decimate=False``), the full DejaVu Sans
   faces, matplotlib's plain ``savefig`` of the PDF and the PNG (each laying the figure out again);
-- "prev", the first pass at it: decimated lines, one layout for both files, full faces;
-- "thin", the report now: decimated lines and ``save_figure`` (one layout, ticks held fixed for
-  both draws, text in the cut DejaVu Sans copy, so the PDF's font subsetting reads a small face).
+- "prev", ``save_figure`` before item 3's last pass: decimated lines, the cut font, one layout
+  measured with the PDF's metrics (the PNG's axes a pixel or two off), ticks held fixed, a second
+  font subset for the characters past U+00FF;
+- "thin", the report now: ``save_figure`` laying out once with the PNG's own metrics, each text
+  and each axis's ticks computed once per state (``_measured_once``), one font subset per face,
+  PNG zlib level 3.
 
 Per figure it prints the draw time (building the Figure) and the save time (PDF + PNG), wall /
 CPU, best of ``--repeat``, and the full / thin ratio of the total. One process, one core: what one
 report worker spends per figure. The machine's load moves these numbers by tens of percent;
-compare columns of one run. "full" and "prev" swap ``figures._style`` for the plain style
-(the full faces) while they run: the figure functions take their fonts from it.
+compare columns of one run. "full" swaps ``figures._style`` for the plain style (the full faces)
+while it runs: the figure functions take their fonts from it.
 """
 
 from __future__ import annotations
@@ -137,15 +140,35 @@ def plain_save(fig: figs.Figure, folder: Path, stem: str) -> None:
         fig.savefig(folder / f"{stem}.png", dpi=figs.PNG_DPI, metadata={"Software": None})
 
 
+def lay_out_for_pdf(fig: figs.Figure) -> None:
+    """The previous save's layout: the engine once, measuring text as the PDF does (72 dpi)."""
+    from matplotlib.backends.backend_pdf import FigureCanvasPdf
+
+    engine = fig.get_layout_engine()
+    assert engine is not None
+    canvas, dpi = fig.canvas, fig.dpi
+    FigureCanvasPdf(fig)
+    try:
+        engine.execute(fig)
+    finally:
+        fig.set_canvas(canvas)
+        fig.dpi = dpi
+
+
 def previous_save(fig: figs.Figure, folder: Path, stem: str) -> None:
-    """PDF + PNG as the first decimated report did: one layout, ticks recomputed per draw."""
-    with figs._style():
+    """PDF + PNG as ``save_figure`` did before: PDF-metric layout, fixed ticks, cut font."""
+    import matplotlib
+
+    with figs._style(), matplotlib.rc_context({"ps.fonttype": 3}):
         engine = fig.get_layout_engine()
-        figs._lay_out_for_pdf(fig)
+        lay_out_for_pdf(fig)
         fig.set_layout_engine(None)
         try:
-            fig.savefig(folder / f"{stem}.pdf", metadata={"CreationDate": None, "ModDate": None})
-            fig.savefig(folder / f"{stem}.png", dpi=figs.PNG_DPI, metadata={"Software": None})
+            with figs._ticks_fixed(fig):
+                fig.savefig(
+                    folder / f"{stem}.pdf", metadata={"CreationDate": None, "ModDate": None}
+                )
+                fig.savefig(folder / f"{stem}.png", dpi=figs.PNG_DPI, metadata={"Software": None})
         finally:
             fig.set_layout_engine(engine)
 
@@ -156,13 +179,13 @@ WAYS = ("full", "prev", "thin")
 def measure(make: Make, way: str, folder: Path, repeat: int) -> tuple[float, ...]:
     """Best-of-``repeat`` (draw wall, draw CPU, save wall, save CPU) [s] of one figure.
 
-    ``way``: "full" (before issue 14), "prev" (decimated, full faces) or "thin" (now).
+    ``way``: "full" (before issue 14), "prev" (the previous ``save_figure``) or "thin" (now).
     """
     save = {"full": plain_save, "prev": previous_save, "thin": figs.save_figure}[way]
     decimate = way != "full"
     best = [float("inf")] * 4
     for _ in range(repeat):
-        with _full_fonts() if way != "thin" else contextlib.nullcontext():
+        with _full_fonts() if way == "full" else contextlib.nullcontext():
             fig, dw, dc = _timed(lambda: make(decimate))
             assert isinstance(fig, figs.Figure)
             _, sw, sc = _timed(functools.partial(save, fig, folder, "fig"))
@@ -191,8 +214,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         stems = [s for s in args.only.split(",") if s] or list(makers)
         figs.save_figure(makers["fig4_exp4_50hz"](True), folder, "warm")  # fonts, imports
+        previous_save(makers["fig4_exp4_50hz"](True), folder, "warm")
         with _full_fonts():
-            previous_save(makers["fig4_exp4_50hz"](True), folder, "warm")
+            plain_save(makers["fig4_exp4_50hz"](False), folder, "warm")
         ways = ("thin",) if args.no_full else WAYS
         print(f"{args.duration_s:g} s runs; best of {args.repeat}; seconds, wall / CPU")
         head = "  ".join(f"{part} {way:<5}" for part in ("draw", "save", "total") for way in ways)

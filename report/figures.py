@@ -20,12 +20,21 @@ it (``benchmarks/bench_figures.py`` times each figure, before and after):
   metrics and kerning are DejaVu Sans's: the PNGs are pixel-identical. mathtext keeps the full
   faces (its only other font set moves sub- and superscripts), so the two figures with
   ``$…$`` axis labels still pay for one or two full-face subsets.
-- The layout engine runs once, measuring text as the PDF does, and both files are drawn with no
-  engine, so each file is drawn once (savefig alone draws twice per file).
+- The layout engine runs once, measuring text as the PNG is drawn (Agg at the PNG's dpi, what
+  savefig's own layout pass does), and both files are drawn with no engine, so each file is
+  drawn once (savefig alone draws twice per file). The PNG is plain savefig's to the pixel; the
+  PDF takes the same layout (figure fractions). Measuring with the PDF's 72 dpi metrics instead
+  moved the PNG's axes by a pixel or two (``tests/test_figure_lookalike.py``).
 - After the layout the ticks are held fixed for the two draws (``_ticks_fixed``): the same
   values and labels, without asking the locators and formatters again on every pass.
+- While saving, each text is laid out and each axis ticked once per state (``_measured_once``):
+  the layout engine and the draws ask for both many times over (four spines, label alignment,
+  tight boxes), and matplotlib recomputes them on every call.
+- Each font face is embedded as one subset (``ps.fonttype`` 42, which matplotlib 3.11's PDF
+  backend reads to size its subsets), and the PNG is compressed at zlib level 3.
 
-Dense lines stay vector in the PDF: decimated, they are no longer where a save spends its time.
+Dense lines stay vector in the PDF: decimated, they are no longer where a save spends its time
+(drawing them is a tenth of a figure's draw; rasterizing them would add an image per axes).
 The one process-wide effect is the font registration (the first ``_style()``, not the import):
 a private family added to matplotlib's font manager, which nothing else asks for.
 """
@@ -36,7 +45,7 @@ import contextlib
 import functools
 import math
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
@@ -58,7 +67,15 @@ if TYPE_CHECKING:
 
 FloatArray = npt.NDArray[np.float64]
 Case = tuple[str, str, str]  # (experiment, controller, condition)
-Window = tuple[str, float, float]  # (label, t_start_s, t_end_s)
+
+
+class Window(NamedTuple):
+    """A shaded window of a figure: ``label`` (a step's axis, "load", "gust"), bounds [s]."""
+
+    label: str
+    t_start_s: float
+    t_end_s: float
+
 
 COLUMN_WIDTH_IN = 3.5
 PAGE_WIDTH_IN = 7.16
@@ -85,6 +102,11 @@ _STYLE: Mapping[RcKeyType, Any] = MappingProxyType(
         "grid.linewidth": 0.3,
         "legend.frameon": False,
         "pdf.fonttype": 42,  # embed TrueType so text stays text in the paper
+        # matplotlib 3.11's PDF backend sizes its font subsets by ps.fonttype: at the default
+        # (3) every character past U+00FF (the tick labels' minus) starts a second subset of
+        # the same face, embedded and cut by fontTools again (~0.1 s a figure, more for
+        # mathtext's full faces). At 42 each face is one subset; the glyphs are the same.
+        "ps.fonttype": 42,
         # zlib level 1: a PDF's streams (the lines' vertices, the font subsets) compress 3x
         # faster than at the default 6 for a file ~12 % larger; the content is the same.
         "pdf.compression": 1,
@@ -146,8 +168,9 @@ class RunSeries(NamedTuple):
 
 
 def _log_name(log: FlightLog) -> str:
-    if log.provenance.sources and "path" in log.provenance.sources[0]:
-        return str(log.provenance.sources[0]["path"])
+    label = log.provenance.label()
+    if label is not None:
+        return label
     return log.run.stem if log.run is not None else "<flight log>"
 
 
@@ -174,7 +197,7 @@ def run_series_from_flightlog(
         keep &= sig.t <= t_end_s
     if not keep.any():
         raise EmptyWindowError(
-            f"{name}: no Vicon pose sample has a controller reference at or before it"
+            f"{name}: no Vicon pose sample has a reference ({sig.reference}) at or before it"
             + ("" if t_start_s is None and t_end_s is None else " inside the requested window")
         )
 
@@ -775,22 +798,29 @@ def figure_disturbance(
 # --- saving -------------------------------------------------------------------------------------
 
 
-def _lay_out_for_pdf(fig: Figure) -> None:
-    """Run ``fig``'s layout engine once, measuring text as the PDF backend does (72 dpi)."""
-    from matplotlib.backends.backend_pdf import FigureCanvasPdf
+def _lay_out(fig: Figure, dpi: float) -> None:
+    """Run ``fig``'s layout engine once, measuring text as the PNG at ``dpi`` is drawn (Agg).
+
+    The same layout savefig's own pass makes for the PNG, so the PNG is the one plain savefig
+    writes; the PDF takes it too (figure fractions: sub-point differences from laying it out
+    with the PDF's 72 dpi metrics, which moved the PNG's axes by a pixel or two).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     engine = fig.get_layout_engine()
     if engine is None:
         return
-    canvas, dpi = fig.canvas, fig.dpi
-    # The engine asks the figure's canvas for a renderer: with a PDF canvas it gets the PDF
-    # renderer savefig would use, so the layout is the one savefig's own pass would make.
-    FigureCanvasPdf(fig)
+    canvas, old_dpi = fig.canvas, fig.dpi
+    # The engine measures text with the canvas's renderer at fig.dpi. The figure's own Agg
+    # canvas is kept, so the PNG's draw reuses that renderer (and the text measured on it).
+    if not isinstance(canvas, FigureCanvasAgg):
+        FigureCanvasAgg(fig)
+    fig.dpi = dpi
     try:
         engine.execute(fig)
     finally:
         fig.set_canvas(canvas)
-        fig.dpi = dpi
+        fig.dpi = old_dpi
 
 
 @contextlib.contextmanager
@@ -825,24 +855,133 @@ def _ticks_fixed(fig: Figure) -> Iterator[None]:
             ticker.locator, ticker.formatter = old_locator, old_formatter  # type: ignore[assignment]
 
 
+# The two matplotlib methods ``_measured_once`` shadows per artist (private, matplotlib 3.11:
+# ``Text._get_layout(renderer)``, ``Axis._update_ticks()``; tests/test_report_figures.py checks
+# they exist).
+_TEXT_LAYOUT = "_get_layout"
+_AXIS_TICKS = "_update_ticks"
+
+
+@contextlib.contextmanager
+def _measured_once(fig: Figure) -> Iterator[Callable[[], None]]:
+    """While inside, each of ``fig``'s texts is laid out and each axis ticked once per state.
+
+    matplotlib recomputes both on every query: the layout engine asks each axes for its tight
+    box (its axes, both axis, four spines, the label alignment), each query updates the axis's
+    ticks again (locator, formatter, one Tick per value) and lays out every tick label again
+    (font lookup, font tables, line metrics), and each file's draw does it once more. Their
+    results depend only on the state in the keys below, so one computation serves every query
+    until that state changes. Set per artist (instance attributes shadowing ``Text._get_layout``
+    and ``Axis._update_ticks``), not on the classes, so nothing outside this figure and this
+    block sees it. Yields a function covering the Text artists made since (the layout adds
+    ticks as the axes change size).
+    """
+    from matplotlib.axis import Axis
+    from matplotlib.text import Text
+
+    layouts: dict[tuple[Any, ...], tuple[Any, object]] = {}
+    texts: list[Text] = []
+    axes_: list[Axis] = []
+
+    def text_layout(text: Text) -> Callable[[Any], Any]:
+        original = getattr(Text, _TEXT_LAYOUT).__get__(text)
+
+        def layout(renderer: Any) -> Any:
+            if text.get_wrap():  # wrapping depends on the position: measure each time
+                return original(renderer)
+            key = (
+                id(renderer),
+                text.get_figure(root=True).dpi,  # type: ignore[union-attr]
+                text.get_text(),
+                hash(text.get_fontproperties()),
+                text.get_usetex(),
+                text.get_parse_math(),
+                text.get_linespacing(),
+                text._get_multialignment(),  # type: ignore[attr-defined]
+                text.get_horizontalalignment(),
+                text.get_verticalalignment(),
+                text.get_rotation(),
+                text.get_rotation_mode(),
+            )
+            hit = layouts.get(key)
+            if hit is None:
+                # The renderer is kept with its entry so its id cannot be reused meanwhile.
+                hit = layouts[key] = (original(renderer), renderer)
+            return hit[0]
+
+        return layout
+
+    def axis_ticks(axis: Axis) -> Callable[[], list[Any]]:
+        original = getattr(Axis, _AXIS_TICKS).__get__(axis)
+        last: list[Any] = [None, None]  # key, ticks to draw
+
+        def update_ticks() -> list[Any]:
+            # The ticks follow from the view, the axes' size in pixels (the locator's tick
+            # space) and the locators and formatters (swapped by ``_ticks_fixed``).
+            key = (
+                tuple(axis.get_view_interval()),
+                axis.axes.bbox.bounds,
+                id(axis.major.locator),
+                id(axis.major.formatter),
+                id(axis.minor.locator),
+                id(axis.minor.formatter),
+                len(axis.majorTicks),
+                len(axis.minorTicks),
+            )
+            if last[0] != key:
+                last[1] = original()
+                # The tick lists may grow inside: key them by the lengths they have now.
+                last[0] = (*key[:-2], len(axis.majorTicks), len(axis.minorTicks))
+            return list(last[1])
+
+        return update_ticks
+
+    def cover() -> None:
+        for text in fig.findobj(Text):
+            if _TEXT_LAYOUT not in vars(text):
+                setattr(text, _TEXT_LAYOUT, text_layout(text))
+                texts.append(text)
+
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            setattr(axis, _AXIS_TICKS, axis_ticks(axis))
+            axes_.append(axis)
+    cover()
+    try:
+        yield cover
+    finally:
+        for text in texts:
+            delattr(text, _TEXT_LAYOUT)
+        for ticked in axes_:
+            delattr(ticked, _AXIS_TICKS)
+
+
 def save_figure(
     fig: Figure, directory: Path, stem: str, *, dpi: int = PNG_DPI
 ) -> tuple[Path, Path]:
     """Write ``stem.pdf`` and ``stem.png`` into ``directory``; byte-identical across runs."""
     directory.mkdir(parents=True, exist_ok=True)
     pdf, png = directory / f"{stem}.pdf", directory / f"{stem}.png"
-    with _style():
+    with _style(), _measured_once(fig) as cover_new_texts:
         # savefig with a layout engine draws the whole figure once more (renderer disabled)
-        # just to lay it out, for each file. Laying out once here and saving with no engine
-        # draws each file once; the PNG keeps the PDF's layout (in inches, so it holds at any
-        # dpi) instead of measuring its text again.
+        # just to lay it out, for each file. Laying out once here, as the PNG is measured, and
+        # saving with no engine draws each file once; the PDF keeps the PNG's layout.
         engine = fig.get_layout_engine()
-        _lay_out_for_pdf(fig)
+        _lay_out(fig, dpi)
         fig.set_layout_engine(None)
         try:
             with _ticks_fixed(fig):
+                cover_new_texts()
+                # zlib level 3: the PNG encodes in ~0.6x the time of the default 6, ~9 %
+                # larger; the pixels are the same.
+                fig.savefig(
+                    png,
+                    format="png",
+                    dpi=dpi,
+                    metadata={"Software": None},
+                    pil_kwargs={"compress_level": 3},
+                )
                 fig.savefig(pdf, format="pdf", metadata={"CreationDate": None, "ModDate": None})
-                fig.savefig(png, format="png", dpi=dpi, metadata={"Software": None})
         finally:
             fig.set_layout_engine(engine)
     return pdf, png

@@ -45,9 +45,9 @@ def _full_faces() -> Iterator[None]:
 
 
 def _previous_save(fig: figs.Figure, png: Path) -> None:
-    """The save path before the cut font and fixed ticks: one PDF-metric layout, then the PNG."""
+    """The save path before the cut font and fixed ticks: one layout, then the PNG."""
     with figs._style():
-        figs._lay_out_for_pdf(fig)
+        figs._lay_out(fig, 100)
         fig.set_layout_engine(None)
         fig.savefig(png, format="png", dpi=100, metadata={"Software": None})
 

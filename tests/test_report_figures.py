@@ -15,6 +15,7 @@ from fahex_analysis.errors import ConfigError, EmptyWindowError, MissingSignalEr
 from fahex_analysis.flightlog import CONTROLLER_COLUMNS, FlightLog, Provenance, RunId
 from fahex_analysis.report import figures as figs
 from fahex_analysis.report.figures import RunSeries
+from fahex_analysis.sources import LogFormat, Source
 
 
 def quat_wxyz(roll_deg: np.ndarray, pitch_deg: np.ndarray, yaw_deg: np.ndarray) -> np.ndarray:
@@ -61,7 +62,7 @@ def synthetic_log(run: RunId | None = None, duration_s: float = 4.0) -> FlightLo
             "temperature": 30.0,
         }
     )
-    prov = Provenance(sources=[{"path": f"/logs/{run.stem}.mcap", "sha256": "00"}])
+    prov = Provenance(sources=[Source(Path(f"/logs/{run.stem}.mcap"), LogFormat.MCAP, 1, "00")])
     return FlightLog({"pose": pose, "controller": ctrl, "esc": esc}, run, prov)
 
 
@@ -96,7 +97,8 @@ def test_run_series_window_and_missing_signals() -> None:
     assert s.t_s[0] >= 1.0 and s.t_s[-1] <= 2.0 and s.t_s.size == 251
     assert s.t_rotor_s[0] >= 1.0
     no_ctrl = FlightLog({"pose": log.pose}, log.run, log.provenance)
-    with pytest.raises(MissingSignalError, match=r"exp1_geo_nominal_run03\.mcap.*'controller'"):
+    no_ref = r"exp1_geo_nominal_run03\.mcap.*'controller or setpoint'"
+    with pytest.raises(MissingSignalError, match=no_ref):
         figs.run_series_from_flightlog(no_ctrl)
     with pytest.raises(EmptyWindowError, match="inside the requested window"):
         figs.run_series_from_flightlog(log, t_start_s=100.0)
@@ -230,3 +232,35 @@ def test_import_and_drawing_leave_matplotlib_global_state_alone() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_saving_a_figure_twice_gives_the_same_files_and_leaves_it_as_it_was(
+    tmp_path: Path,
+) -> None:
+    # save_figure measures each text and ticks each axis once (instance attributes shadowing
+    # matplotlib's methods while it saves): none may stay behind, and a second save of the same
+    # figure object, laid out again, writes the same bytes.
+    from matplotlib.axis import Axis
+    from matplotlib.text import Text
+
+    # The methods shadowed exist (a matplotlib that renamed them would just save slower).
+    assert callable(getattr(Text, figs._TEXT_LAYOUT)) and callable(getattr(Axis, figs._AXIS_TICKS))
+    fig = figs.figure_exp2(exp_series())
+    first = figs.save_figure(fig, tmp_path / "a", "fig2_exp2", dpi=80)
+    assert fig.get_layout_engine() is not None
+    assert not [t for t in fig.findobj(Text) if figs._TEXT_LAYOUT in vars(t)]
+    assert not [a for ax in fig.axes for a in (ax.xaxis, ax.yaxis) if figs._AXIS_TICKS in vars(a)]
+    second = figs.save_figure(fig, tmp_path / "b", "fig2_exp2", dpi=80)
+    for one, two in zip(first, second, strict=True):
+        assert one.read_bytes() == two.read_bytes(), f"{one.name} differs between two saves"
+
+
+def test_pdf_embeds_each_face_once(tmp_path: Path) -> None:
+    # Tick labels' minus (U+2212) once made matplotlib start a second subset of the same face
+    # (it sizes PDF subsets by ps.fonttype): a second fontTools pass and a second embedded font.
+    t = np.arange(0.0, 2.0, 0.01)
+    w = pd.DataFrame({"t": t, **{c: -np.sin(t) for c in ("fx", "fy", "fz", "mx", "my", "mz")}})
+    fig = figs.figure_disturbance(w)
+    pdf, _ = figs.save_figure(fig, tmp_path, "dist", dpi=50)
+    assert any("−" in label.get_text() for label in fig.axes[0].get_yticklabels())
+    assert pdf.read_bytes().count(b"/FontFile2") == 1
