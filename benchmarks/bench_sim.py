@@ -4,7 +4,10 @@ Baseline (same process): one run per loop (no batching). Then batches of 10 and 
 the 1 kHz loop, which is how ``fahex-sim`` flies a campaign (runs of one experiment, controller
 and rate share a batch). Target: ≥ 20× real time per core.
 
-    python benchmarks/bench_sim.py [--seconds 10]
+    python benchmarks/bench_sim.py [--seconds 10] [--profile]
+
+``--profile`` prints where one batch-1 GEO run spends its time instead (cProfile; the compiled
+loop ``sim.kernel.fly`` shows as one call).
 """
 
 from __future__ import annotations
@@ -33,9 +36,18 @@ def _rate(controller: str, batch: int, scale: float) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per run")
+    parser.add_argument("--profile", action="store_true", help="profile one batch-1 GEO run")
     args = parser.parse_args()
     scale = max(0.05, (args.seconds - 2.5) / 12.0)  # exp4: 2 s settle + 12 s × scale + 0.5 s
     _rate("indi", 1, 0.05)  # compile the numba kernel (cached on disk after the first time)
+    if args.profile:
+        import cProfile
+        import pstats
+
+        with cProfile.Profile() as prof:
+            _rate("geo", 1, scale)
+        pstats.Stats(prof).sort_stats("tottime").print_stats(20)
+        return
     print(
         f"{'controller':<10} {'batch':>5} {'wall s':>8} {'× real time/core':>17} {'vs batch 1':>10}"
     )

@@ -1,7 +1,10 @@
 """The control law: error controller → ν, GEO and INDI inversions, allocation with limits.
 
-Pure array functions that broadcast over leading axes, so one implementation serves the
-simulator (leading axis = runs in a batch) and the whole-log replay (leading axis = ticks).
+What flies (simulator) and what replays (``controller.evaluate_log``) is the compiled law of
+``control/kernels.py``. The numpy functions here are its readable reference formulation, kept
+independent of the kernels on purpose: ``tests/test_sim_speed_paths.py`` and
+``tests/test_controllers.py`` check the kernels against them (wrapping the kernels here would make
+those checks compare the kernels with themselves). ``ModelArrays`` is shared by both.
 Conventions (docs/conventions.md): world z up, body x fwd / y left / z up, q = (w, x, y, z) with
 R(q) body→world, errors are desired minus current, body-frame attitude error.
 """

@@ -3,7 +3,8 @@
 Integrated once per controller tick with semi-implicit Euler. At tick k the model outputs its
 current state plus the acceleration it applies over the coming tick (after the rate limits, so
 the logged a_ref / ω̇_ref are exactly what moves the reference), then advances.
-Initial state: at rest on the first setpoint.
+Initial state: at rest on the first setpoint. The step itself is the compiled per-sample kernel
+``control/kernels.py::_reference_row`` (the one the controller tick runs).
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fahex_analysis.control.params import ReferenceParams
-from fahex_analysis.quaternion import quat_conjugate, quat_exp, quat_log, quat_multiply
 
 Array = NDArray[np.float64]
 
@@ -50,42 +50,70 @@ def reference_at_rest(p_cmd: Array, q_cmd: Array) -> ReferenceState:
     )
 
 
-def _clip_norm(x: Array, limit: float) -> Array:
-    norm = np.linalg.norm(x, axis=-1, keepdims=True)
-    return x * np.minimum(1.0, limit / np.maximum(norm, 1e-300))
+def _setpoint_rows(p_cmd: Array, q_cmd: Array, lead: tuple[int, ...]) -> Array:
+    """Setpoints placed where the kernels' packed inputs hold them: (N, 38)."""
+    from fahex_analysis.control import kernels
+
+    inp = np.zeros((*lead, kernels.N_IN))
+    inp[..., 25:28] = p_cmd
+    inp[..., 28:32] = q_cmd
+    return inp.reshape(-1, kernels.N_IN)
+
+
+def _reference_vector(params: ReferenceParams, dt: float) -> Array:
+    """The kernels' parameter vector with only the reference entries (and dt) set."""
+    from fahex_analysis.control import kernels
+
+    prm = np.zeros(kernels.N_PRM)
+    prm[4:12] = (
+        *(params.w_p, params.zeta_p, params.v_max, params.a_max),
+        *(params.w_q, params.zeta_q, params.rate_max, params.accel_max),
+    )
+    prm[12] = dt
+    return prm
+
+
+def _split(out: Array, lead: tuple[int, ...]) -> Reference:
+    o = out.reshape(*lead, 19)
+    return Reference(
+        o[..., 0:3], o[..., 3:6], o[..., 6:9], o[..., 9:13], o[..., 13:16], o[..., 16:19]
+    )
 
 
 def reference_step(
     state: ReferenceState, p_cmd: Array, q_cmd: Array, params: ReferenceParams, dt: float
 ) -> tuple[Reference, ReferenceState]:
-    """One tick of the reference model; returns (outputs at this tick, next state)."""
-    # Position, per axis: second order with velocity and acceleration limits.
-    a = params.w_p**2 * (p_cmd - state.p_ref) - 2.0 * params.zeta_p * params.w_p * state.v_ref
-    a = np.clip(a, -params.a_max, params.a_max)
-    v_next = np.clip(state.v_ref + a * dt, -params.v_max, params.v_max)
-    a_eff = (v_next - state.v_ref) / dt
-    p_next = state.p_ref + v_next * dt
+    """One tick of the reference model; returns (outputs at this tick, next state).
 
-    # Attitude: rotation vector to the setpoint in the reference's body frame.
-    r = quat_log(quat_multiply(quat_conjugate(state.q_ref), q_cmd))
-    dw = params.w_q**2 * r - 2.0 * params.zeta_q * params.w_q * state.w_ref
-    dw = _clip_norm(dw, params.accel_max)
-    w_next = _clip_norm(state.w_ref + dw * dt, params.rate_max)
-    dw_eff = (w_next - state.w_ref) / dt
-    q_next = quat_multiply(state.q_ref, quat_exp(w_next * dt))
-    q_next = q_next / np.linalg.norm(q_next, axis=-1, keepdims=True)
+    Computed by the compiled ``kernels.reference_rows`` (the controller tick uses the same
+    per-sample kernel).
+    """
+    from fahex_analysis.control import kernels
 
-    out = Reference(state.p_ref, state.v_ref, a_eff, state.q_ref, state.w_ref, dw_eff)
-    return out, ReferenceState(p_next, v_next, q_next, w_next)
+    lead = np.broadcast_shapes(*(np.shape(a)[:-1] for a in (*state, p_cmd, q_cmd)))
+    st = np.concatenate(
+        [np.broadcast_to(a, (*lead, np.shape(a)[-1])) for a in state], axis=-1, dtype=np.float64
+    ).reshape(-1, 13)
+    out = np.empty((st.shape[0], kernels.N_REF))
+    kernels.reference_rows(
+        st, _setpoint_rows(p_cmd, q_cmd, lead), _reference_vector(params, dt), out
+    )
+    x = st.reshape(*lead, 13)
+    nxt = ReferenceState(x[..., 0:3], x[..., 3:6], x[..., 6:10], x[..., 10:13])
+    return _split(out, lead), nxt
 
 
 def reference_series(p_cmd: Array, q_cmd: Array, params: ReferenceParams, dt: float) -> Reference:
     """Run the reference model over per-tick setpoints (T, 3) and (T, 4); outputs (T, ...)."""
-    n = len(p_cmd)
-    state = reference_at_rest(p_cmd[0], q_cmd[0])
-    cols: list[list[Array]] = [[] for _ in range(6)]
-    for k in range(n):
-        out, state = reference_step(state, p_cmd[k], q_cmd[k], params, dt)
-        for col, value in zip(cols, out, strict=True):
-            col.append(value)
-    return Reference(*(np.stack(c) for c in cols))
+    from fahex_analysis.control import kernels
+
+    lead = np.broadcast_shapes(np.shape(p_cmd)[:-1], np.shape(q_cmd)[:-1])
+    n = lead[0]
+    start = reference_at_rest(np.asarray(p_cmd)[0], np.asarray(q_cmd)[0])
+    st = np.concatenate(
+        [np.broadcast_to(a, (*lead[1:], np.shape(a)[-1])) for a in start], axis=-1, dtype=np.float64
+    ).reshape(-1, 13)
+    inp = _setpoint_rows(p_cmd, q_cmd, lead).reshape(n, st.shape[0], kernels.N_IN)
+    out = np.empty((n, st.shape[0], kernels.N_REF))
+    kernels.reference_series_rows(st, inp, _reference_vector(params, dt), out)
+    return _split(out, lead)

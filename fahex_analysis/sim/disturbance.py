@@ -30,14 +30,14 @@ def load_tension(t: float, on_s: float, off_s: float, params: SimParams) -> floa
 
 def turbulence(rng: np.random.Generator, n: int, dt: float, params: SimParams) -> Array:
     """Unit-variance first-order (Gauss-Markov) turbulence, 3 axes; (n, 3)."""
+    from scipy.signal import lfilter
+
     a = np.exp(-dt / params.turbulence_time_constant)
     white = rng.standard_normal((n, 3)) * np.sqrt(1.0 - a * a)
-    out = np.empty((n, 3))
-    x = rng.standard_normal(3)
-    for k in range(n):  # once per run, at 100 Hz: cheap
-        x = a * x + white[k]
-        out[k] = x
-    return out
+    x0 = rng.standard_normal(3)
+    # x_k = a x_{k-1} + white_k from x_{-1} = x0 (lfilter: the same products and sums).
+    out, _ = lfilter([1.0], [1.0, -a], white, axis=0, zi=(a * x0)[None, :])
+    return np.asarray(out, dtype=np.float64)
 
 
 def jet_speed_field(p: Array, params: SimParams) -> Array:

@@ -14,18 +14,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from fahex_analysis.quaternion import (
-    quat_conjugate,
-    quat_exp,
-    quat_log,
-    quat_multiply,
-    quat_rotate,
-)
 from fahex_analysis.sim.params import SimParams
-from fahex_analysis.vehicle import G
 
 Array = NDArray[np.float64]
-E3 = np.array([0.0, 0.0, 1.0])
 
 
 class Estimate(NamedTuple):
@@ -37,24 +28,44 @@ class Estimate(NamedTuple):
     w: Array
 
 
+def pack(est: Estimate) -> Array:
+    """Estimate → (B, 13) [p, v, q, w], the layout the compiled steps update in place."""
+    return np.ascontiguousarray(np.concatenate(est, axis=-1), dtype=np.float64)
+
+
+def unpack(x: Array) -> Estimate:
+    """(B, 13) → Estimate (views)."""
+    return Estimate(x[:, 0:3], x[:, 3:6], x[:, 6:10], x[:, 10:13])
+
+
 def predict(est: Estimate, acc: Array, gyro: Array, dt: float) -> Estimate:
-    """IMU propagation over dt [s]."""
-    q = quat_multiply(est.q, quat_exp(gyro * dt))
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    a_world = quat_rotate(est.q, acc) - G * E3
-    v = est.v + a_world * dt
-    p = est.p + est.v * dt + 0.5 * a_world * dt * dt
-    return Estimate(p, v, q, gyro)
+    """IMU propagation over dt [s] (compiled: ``kernel.predict_rows``)."""
+    from fahex_analysis.sim.kernel import predict_rows
+
+    x = pack(est)
+    imu = np.ascontiguousarray(np.concatenate((acc, gyro), axis=-1), dtype=np.float64)
+    predict_rows(x, imu, dt)
+    return unpack(x)
 
 
 def correct(
     est: Estimate, p_meas: Array, q_meas: Array, dt_meas: float, params: SimParams
 ) -> Estimate:
-    """Vicon correction; dt_meas is the Vicon period [s]."""
-    innov = p_meas - est.p
-    p = est.p + params.est_position_gain * dt_meas * innov
-    v = est.v + params.est_velocity_gain * dt_meas * innov
-    dq = quat_log(quat_multiply(quat_conjugate(est.q), q_meas))
-    q = quat_multiply(est.q, quat_exp(params.est_attitude_gain * dt_meas * dq))
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return Estimate(p, v, q, est.w)
+    """Vicon correction; dt_meas is the Vicon period [s] (compiled: ``kernel.correct_rows``)."""
+    from fahex_analysis.sim.kernel import correct_rows
+
+    x = pack(est)
+    correct_rows(
+        x, np.ascontiguousarray(p_meas, dtype=np.float64),
+        np.ascontiguousarray(q_meas, dtype=np.float64), *gains(params, dt_meas),
+    )  # fmt: skip
+    return unpack(x)
+
+
+def gains(params: SimParams, dt_meas: float) -> tuple[float, float, float]:
+    """(position, velocity, attitude) gains times the Vicon period, as the correction uses them."""
+    return (
+        params.est_position_gain * dt_meas,
+        params.est_velocity_gain * dt_meas,
+        params.est_attitude_gain * dt_meas,
+    )
