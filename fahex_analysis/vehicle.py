@@ -53,6 +53,9 @@ class VehicleConfig:
     speed_max_hz: float
     motor_time_constant_s: float
     plant: PlantDeviation
+    # Optional [control] table: gains and reference-model parameters shared by both controllers,
+    # by field name (control.params.CONTROL_KEYS); what a calibration identifies. () = defaults.
+    control: tuple[tuple[str, float], ...] = ()
 
     @property
     def speed_min_rad_s(self) -> float:
@@ -171,6 +174,30 @@ def _allocation_problem(f_b: Array, what: str) -> str | None:
     return None
 
 
+def _control_table(table: object, problems: list[str]) -> tuple[tuple[str, float], ...]:
+    """The optional ``[control]`` overrides as sorted (name, value) pairs; problems appended."""
+    # The names belong to the controllers' parameter classes; imported here, not at module
+    # level, because control.params itself imports this module.
+    from fahex_analysis.control.params import CONTROL_KEYS
+
+    if not isinstance(table, dict):
+        problems.append(f"[control] must be a table, got {table!r}")
+        return ()
+    unknown = sorted(set(table) - set(CONTROL_KEYS))
+    if unknown:
+        problems.append(
+            f"unknown [control] keys: {', '.join(unknown)} (known: {', '.join(CONTROL_KEYS)})"
+        )
+    pairs: list[tuple[str, float]] = []
+    for key in sorted(set(table) & set(CONTROL_KEYS)):
+        problem = _value_problem(key, table[key], "positive", 0)
+        if problem is not None:
+            problems.append(f"[control] {problem}")
+        else:
+            pairs.append((key, float(table[key])))
+    return tuple(pairs)
+
+
 def load_vehicle_config(path: Path | None = None) -> VehicleConfig:
     """Read and validate a vehicle TOML file (default: the shipped ``fahex.toml``).
 
@@ -199,6 +226,7 @@ def load_vehicle_config(path: Path | None = None) -> VehicleConfig:
         unknown = sorted(set(table) - set(keys))
         if unknown:
             problems.append(f"unknown [{section}] keys: {', '.join(unknown)}")
+    control = _control_table(raw.get("control", {}), problems)
     if problems:
         raise ConfigError(f"{where}: " + "; ".join(problems))
     geo, rotor, plant = raw["geometry"], raw["rotor"], raw["plant"]
@@ -226,6 +254,7 @@ def load_vehicle_config(path: Path | None = None) -> VehicleConfig:
             com_offset_m=vec3(plant, "com_offset"),
             drag_coefficient=vec3(plant, "drag_coefficient"),
         ),
+        control=control,
     )
     if not config.speed_min_hz < config.speed_max_hz:
         problems.append("need 0 < speed_min_hz < speed_max_hz")

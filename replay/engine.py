@@ -41,7 +41,7 @@ from fahex_analysis.replay.inputs import (
     logged_reference,
     tick_times,
 )
-from fahex_analysis.vehicle import VehicleConfig, load_vehicle_config
+from fahex_analysis.vehicle import ControlModel, VehicleConfig, load_vehicle_config
 
 Array = NDArray[np.float64]
 ControllerChoice = Literal["geo", "indi", "both"]
@@ -151,10 +151,16 @@ def make_params(
     gains: Gains | None,
     filter: FilterParams | None,
     injected_noise: bool,
+    model: ControlModel | None = None,
 ) -> ControllerParams:
-    """The controller parameters of a replay: the defaults the flight used, then overrides."""
+    """The controller parameters of a replay: the defaults the flight used, then overrides.
+
+    ``model`` replaces the controllers' model (e.g. an identified vehicle's, used as is).
+    """
     params = default_params(kind, config, rate_hz=rate_hz, cf_scale=cf_scale)
     changes: dict[str, object] = {"apply_injected_noise": injected_noise}
+    if model is not None:
+        changes["model"] = model
     if gains is not None:
         changes["gains"] = gains
     if filter is not None:
@@ -183,12 +189,14 @@ def replay(
     rate_hz: float | None = None,
     injected_noise: bool = True,
     use_logged_reference: bool = True,
+    model: ControlModel | None = None,
 ) -> ReplayResult:
     """Run ``controller`` ("geo", "indi" or "both") open-loop on ``flightlog``'s inputs.
 
     ``cf_scale`` defaults to the run's (metadata, else condition); ``rate_hz`` other than the
     logged rate resamples the ticks and regenerates the reference from the setpoints;
-    ``injected_noise=False`` recomputes the commands without the logged feedback noise.
+    ``injected_noise=False`` recomputes the commands without the logged feedback noise;
+    ``model`` replaces both controllers' model (``cf_scale`` then does not apply).
     """
     kinds = _kinds(controller)
     if rate_hz is not None and not rate_hz > 0:
@@ -213,6 +221,7 @@ def replay(
                 gains=gains,
                 filter=filter,
                 injected_noise=injected_noise,
+                model=model,
             ),
             reference,
         )

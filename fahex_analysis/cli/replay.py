@@ -145,6 +145,10 @@ def _validate(args: argparse.Namespace) -> None:
         check_finite("--rate", args.rate, low=low, high=high, unit="Hz")
     if args.cf_scale is not None:
         check_finite("--cf-scale", args.cf_scale, low=0.0, low_open=True, high=100.0)
+    if args.model is not None:
+        check_config_file(args.model, "--model")
+        if args.cf_scale is not None:
+            raise ConfigError("--model and --cf-scale exclude each other: the model is used as is")
     check_output_dir(args.out)
     if args.mcap is not None:
         kinds = ["geo", "indi"] if args.controller == "both" else [args.controller]
@@ -175,9 +179,16 @@ def _body(args: argparse.Namespace) -> int:
         use_cache=not args.no_cache,
         required=(),
     )
+    model = None
+    if args.model is not None:
+        from fahex_analysis.replay.identify_model import full_model
+        from fahex_analysis.vehicle import load_vehicle_config
+
+        model = full_model(load_vehicle_config(args.model))
     result = replay(
         log,
         args.controller,
+        model=model,
         cf_scale=args.cf_scale,
         rate_hz=args.rate,
         injected_noise=not args.no_injected_noise,
@@ -221,6 +232,7 @@ def _body(args: argparse.Namespace) -> int:
         "options": {
             "controller": args.controller,
             "cf_scale": first.model.cf_scale,
+            "model": None if args.model is None else str(args.model),
             "rate_hz": first.rate_hz,
             "injected_noise": not args.no_injected_noise,
             "reference": result.controllers[0].reference_source,
@@ -292,6 +304,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="scale of c_f in the controllers' model (default: the run's, from metadata/name)",
+    )
+    parser.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        metavar="VEHICLE.toml",
+        help="counterfactual: the controllers use this vehicle's whole model (its [plant]: "
+        "per-rotor c_f, CoM; e.g. fahex-identify's output) instead of the nominal one",
     )
     parser.add_argument(
         "--rate",

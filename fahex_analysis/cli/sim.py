@@ -6,12 +6,15 @@ Examples::
     fahex-sim campaign --runs 10 --out logs --jobs 2  # all five → logs/exp1 … logs/exp5
     fahex-sim exp1 --conditions cf0.5 --controllers indi --runs 3 --seed 7 --out logs/exp1
     fahex-sim campaign --runs 2 --duration-scale 0.3 --out logs   # a quick CI-sized campaign
+    fahex-sim calibrate --targets data/calibration/study_tables_1_3.toml --out calibrated.toml
+    fahex-sim refly logs/exp2/exp2_geo_nominal_run01.mcap --controller indi --out refly
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -39,7 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=__doc__.split("Examples::", 1)[1] if __doc__ else None,
     )
     parser.add_argument(
-        "what", help=f"an experiment ({', '.join(EXPERIMENTS)}) or 'campaign' (all five)"
+        "what",
+        help=f"an experiment ({', '.join(EXPERIMENTS)}), 'campaign' (all five), 'calibrate' "
+        "(fit the twin to published numbers: fahex-sim calibrate --help) or 'refly' (re-fly a "
+        "logged run: fahex-sim refly --help)",
     )
     parser.add_argument(
         "--runs", type=int, default=10, help="runs per controller and condition (default 10)"
@@ -82,6 +88,22 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="vehicle/simulator TOML (default: the shipped data/vehicle/fahex.toml)",
     )
+    parser.add_argument(
+        "--plant",
+        type=Path,
+        default=None,
+        metavar="VEHICLE.toml",
+        help="fly this vehicle (its [plant], e.g. fahex-identify's output) with the controllers "
+        "of --config",
+    )
+    parser.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        metavar="VEHICLE.toml",
+        help="the controllers use this vehicle's whole model (per-rotor c_f, CoM, inertia; e.g. "
+        "fahex-identify's output) instead of the nominal one: GEO with the identified model",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no per-run lines")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     return parser
@@ -120,6 +142,10 @@ def _body(args: argparse.Namespace) -> int:
     if conditions is not None and len(experiments) > 1:
         raise ConfigError("--conditions applies to a single experiment, not to a campaign")
     _check_config(args.config)
+    if args.plant is not None:
+        check_config_file(args.plant, "--plant")
+    if args.model is not None:
+        check_config_file(args.model, "--model")
     check_output_dir(args.out)
     # The simulator (numba, scipy.signal, the MCAP writer) loads here, not for --help.
     from fahex_analysis.sim.campaign import CampaignPlan, fly_campaign, plan_runs
@@ -143,9 +169,27 @@ def _body(args: argparse.Namespace) -> int:
                 print(s.line(), flush=True)
         progress.advance(n)
 
+    controller_model = None
+    if args.model is not None:  # read before any flight: a bad file costs no work
+        from fahex_analysis.replay.identify_model import full_model
+        from fahex_analysis.vehicle import load_vehicle_config
+
+        controller_model = full_model(load_vehicle_config(args.model))
     start = time.monotonic()
-    with writing(args.out):  # disk full, read-only … → one line; each log is written atomically
-        summaries = fly_campaign(plan, jobs=args.jobs, config_path=args.config, on_batch_done=done)
+    with writing(args.out), tempfile.TemporaryDirectory() as tmp:  # each log written atomically
+        config_path = args.config
+        if args.plant is not None:  # workers read one file: the controllers' config + the plant
+            from fahex_analysis.replay.identify_model import plant_toml
+
+            config_path = Path(tmp) / "plant.toml"
+            config_path.write_text(plant_toml(args.config, args.plant) + "\n", encoding="utf-8")
+        summaries = fly_campaign(
+            plan,
+            jobs=args.jobs,
+            config_path=config_path,
+            on_batch_done=done,
+            controller_model=controller_model,
+        )
     diverged = [s.stem for s in summaries if s.diverged]
     sim_s = sum(s.duration_s for s in summaries)
     wall = time.monotonic() - start
@@ -159,8 +203,17 @@ def _body(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``fahex-sim``."""
-    return run_command(PROG, build_parser(), _body, argv)
+    """Entry point of ``fahex-sim`` (``calibrate …``, ``refly …``: their own cli modules)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args[:1] == ["calibrate"]:
+        from fahex_analysis.cli.calibrate import main as calibrate_main
+
+        return calibrate_main(args[1:])
+    if args[:1] == ["refly"]:
+        from fahex_analysis.cli.refly import main as refly_main
+
+        return refly_main(args[1:])
+    return run_command(PROG, build_parser(), _body, args)
 
 
 if __name__ == "__main__":

@@ -99,6 +99,14 @@ class ControllerParams:
         return replace(self, **changes)  # type: ignore[arg-type]
 
 
+# The vehicle TOML's optional [control] table sets these fields by name (one table: the
+# controllers share gains and reference model); the rest keep the defaults above.
+CONTROL_KEYS: tuple[str, ...] = (
+    *(f.name for f in fields(Gains)),
+    *(f.name for f in fields(ReferenceParams)),
+)
+
+
 def default_params(
     kind: ControllerKind,
     config: VehicleConfig,
@@ -106,5 +114,16 @@ def default_params(
     rate_hz: float = 500.0,
     cf_scale: float = 1.0,
 ) -> ControllerParams:
-    """Default parameters of ``kind`` for a vehicle config, model c_f scaled by ``cf_scale``."""
-    return ControllerParams(kind=kind, model=control_model(config, cf_scale), rate_hz=rate_hz)
+    """Parameters of ``kind`` for a vehicle config (its ``[control]`` gains and reference
+    model over the defaults), model c_f scaled by ``cf_scale``."""
+    overrides = dict(config.control)
+    gain_names = {f.name for f in fields(Gains)}
+    gains = Gains(**{k: v for k, v in overrides.items() if k in gain_names})
+    reference = ReferenceParams(**{k: v for k, v in overrides.items() if k not in gain_names})
+    return ControllerParams(
+        kind=kind,
+        model=control_model(config, cf_scale),
+        rate_hz=rate_hz,
+        gains=gains,
+        reference=reference,
+    )

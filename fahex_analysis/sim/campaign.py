@@ -18,7 +18,7 @@ from fahex_analysis.sim.params import SimParams, load_sim_params
 from fahex_analysis.sim.records import RunSummary, SimResult
 from fahex_analysis.sim.runner import simulate_batch
 from fahex_analysis.sim.scenario import RunSpec, make_spec
-from fahex_analysis.vehicle import VehicleConfig, load_vehicle_config
+from fahex_analysis.vehicle import ControlModel, VehicleConfig, load_vehicle_config
 
 MAX_BATCH = 30  # rows per batch: enough to amortise numpy's call overhead, bounded memory
 
@@ -98,11 +98,11 @@ def write_result(result: SimResult, path: Path, *, write_tlog: bool) -> None:
 
 def _fly_and_write(
     batch: list[RunSpec], paths: list[Path], write_tlog: bool,
-    config_path: Path | None,
+    config_path: Path | None, controller_model: ControlModel | None = None,
 ) -> list[RunSummary]:  # fmt: skip
     config = load_vehicle_config(config_path)
     sim = load_sim_params(config_path)
-    results = simulate_batch(batch, config, sim)
+    results = simulate_batch(batch, config, sim, controller_model=controller_model)
     for result, path in zip(results, paths, strict=True):
         write_result(result, path, write_tlog=write_tlog)
     return [r.summary for r in results]
@@ -114,14 +114,23 @@ def fly_campaign(
     jobs: int = 1,
     config_path: Path | None = None,
     on_batch_done: Callable[[list[RunSummary], int], None] | None = None,
+    controller_model: ControlModel | None = None,
 ) -> list[RunSummary]:
-    """Fly and write every run of ``plan``; returns the summaries in the plan's order."""
+    """Fly and write every run of ``plan``; returns the summaries in the plan's order.
+
+    ``controller_model``: what the controllers believe instead of the nominal model
+    (``simulate_batch``).
+    """
     work = batches(plan.specs)
     summaries: dict[str, RunSummary] = {}
     if jobs <= 1:
         for batch in work:
             done = _fly_and_write(
-                batch, [plan.log_path(s) for s in batch], plan.write_tlog, config_path
+                batch,
+                [plan.log_path(s) for s in batch],
+                plan.write_tlog,
+                config_path,
+                controller_model,
             )
             summaries.update({s.stem: s for s in done})
             if on_batch_done is not None:
@@ -135,6 +144,7 @@ def fly_campaign(
                     [plan.log_path(s) for s in batch],
                     plan.write_tlog,
                     config_path,
+                    controller_model,
                 ): batch
                 for batch in work
             }

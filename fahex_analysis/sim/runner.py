@@ -1,49 +1,75 @@
 """Fly runs closed-loop: physics, sensors, estimator and the controller, batched over runs.
 
 ``simulate_batch(specs)`` flies several runs of one experiment and controller at once (each run
-is a row of every array, with its own seed, condition and model), because numpy's per-call cost
-dominates a 1 kHz loop and is shared by the rows. Every random stream is drawn per run from the
-run's own seed before the loop, so a run's log does not depend on which runs share its batch.
+is a row of every array, with its own seed, condition and model). Every random stream is drawn
+per run from the run's own seed before the loop, so a run's log does not depend on which runs
+share its batch. The 1 kHz loop itself is one compiled call (``sim/kernel.py`` ``fly``): Python
+prepares the streams, the schedule and the load's force per step, then builds the tables.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from fahex_analysis.control import ControllerInputs, ModelArrays, controller_step, default_params
-from fahex_analysis.control.controller import ControllerOutput, design_filter
-from fahex_analysis.control.law import matvec
+from fahex_analysis.control import ModelArrays, default_params
+from fahex_analysis.control.controller import (
+    control_vector,
+    design_filter,
+    model_rows,
+)
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.quaternion import quat_exp, quat_multiply
 from fahex_analysis.sim.disturbance import (
     jet_direction,
-    jet_speed_field,
     load_tension,
 )
-from fahex_analysis.sim.estimator import Estimate, correct, predict
-from fahex_analysis.sim.kernel import pack, step_compiled, unpack
+from fahex_analysis.sim.estimator import Estimate, gains
+from fahex_analysis.sim.estimator import pack as pack_estimate
+from fahex_analysis.sim.kernel import LoopArrays, LoopConst, LoopLogs, LoopState, fly, pack
 from fahex_analysis.sim.params import SimParams
-from fahex_analysis.sim.physics import Dynamics, Forcing, RigidState, external_wrench
-from fahex_analysis.sim.records import (
-    SimResult,
-    collect_run,
-    stack_outputs,
-)
-from fahex_analysis.sim.scenario import RunSpec, build_scenario
+from fahex_analysis.sim.physics import Dynamics, RigidState
+from fahex_analysis.sim.records import SimResult, collect_run
+from fahex_analysis.sim.scenario import RunSpec, Scenario, build_scenario
 from fahex_analysis.sim.streams import (
     TURBULENCE_RATE_HZ,
     draw_streams,
     imu_noise_sigma,
     rotor_plane_basis,
 )
-from fahex_analysis.units import rad_s_to_rpm, rpm_to_rad_s
-from fahex_analysis.vehicle import N_ROTORS, VehicleConfig, control_model, plant_model
+from fahex_analysis.vehicle import (
+    N_ROTORS,
+    ControlModel,
+    VehicleConfig,
+    control_model,
+    plant_model,
+)
 
 Array = NDArray[np.float64]
+
+
+# Columns of each per-tick output (records' names) in the kernels' packed output rows.
+_OUTPUT_SLICES = {
+    "p_ref": (0, 3), "v_ref": (3, 6), "a_ref": (6, 9), "q_ref": (9, 13), "w_ref": (13, 16),
+    "dw_ref": (16, 19), "nu": (19, 25), "u": (25, 31), "w_cmd": (31, 37), "saturated": (37, 38),
+    "y_dot0": (38, 44), "u0": (44, 50),
+}  # fmt: skip
+
+
+def _stacked_outputs(ctrl_log: Array) -> dict[str, Array]:
+    """Per-tick controller outputs (n_ctrl, B, 50) as records' arrays (n_ctrl, B, k)."""
+    out = {name: ctrl_log[..., a:b] for name, (a, b) in _OUTPUT_SLICES.items()}
+    out["saturated"] = out["saturated"][..., 0]
+    return out
+
+
+def _rows(a: Array) -> Array:
+    """C-contiguous float64, the layout the compiled loop is specialised for."""
+    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _check_batch(specs: Sequence[RunSpec]) -> None:
@@ -69,15 +95,35 @@ def simulate_batch(
     config: VehicleConfig,
     sim: SimParams,
     progress: Callable[[float], None] | None = None,
+    *,
+    scenario: Scenario | None = None,
+    controller_model: ControlModel | None = None,
 ) -> list[SimResult]:
-    """Fly ``specs`` (same experiment, controller, rate, duration scale) closed-loop."""
+    """Fly ``specs`` (same experiment, controller, rate, duration scale) closed-loop.
+
+    ``scenario``: fly this schedule instead of the experiment's own (``sim/refly.py``: a log's).
+    ``controller_model``: the model the controllers use instead of the config's nominal one
+    (e.g. an identified vehicle's, ``fahex-sim --model``); a run's cf_scale condition scales it.
+    """
     _check_batch(specs)
     batch = len(specs)
-    scenario = build_scenario(specs[0])
+    scenario = build_scenario(specs[0]) if scenario is None else scenario
     kind = specs[0].run.controller
     rate_hz = specs[0].rate_hz
     params = default_params(kind, config, rate_hz=rate_hz)  # type: ignore[arg-type]
-    model = ModelArrays.stack([control_model(config, s.cf_scale) for s in specs])
+    if controller_model is None:
+        models = [control_model(config, s.cf_scale) for s in specs]
+    else:  # F_B ∝ c_f: the condition's c_f scale scales both blocks
+        models = [
+            dataclasses.replace(
+                controller_model,
+                f1=controller_model.f1 * s.cf_scale,
+                f2=controller_model.f2 * s.cf_scale,
+                cf_scale=controller_model.cf_scale * s.cf_scale,
+            )
+            for s in specs
+        ]
+    model = ModelArrays.stack(models)
     filt = design_filter(params)
     plant = plant_model(config)
     dyn = Dynamics(plant)
@@ -131,127 +177,84 @@ def simulate_batch(
         q=quat_multiply(state.q, quat_exp(sim.vicon_attitude_sigma * streams.est_noise[:, 3:])),
         w=np.zeros((batch, 3)),
     )
-    xs = pack(state)  # the compiled integrator advances this array in place
-    state = unpack(xs)
-    phase = streams.vib_phase.copy()
+    xs = pack(state)  # the compiled loop advances this array in place
     rotor_hist = np.zeros((esc_delay + 1, batch, N_ROTORS))
     rotor_hist[:] = state.rotor
+    from fahex_analysis.control import kernels
 
-    # Logs.
-    imu_log = np.empty((n_imu, batch, 6))
-    state_log = np.empty((n_imu, batch, 13))
-    truth_log = np.empty((n_imu, batch, 13))
-    wrench_log = np.empty((n_imu, batch, 6))
-    esc_rpm_log = np.empty((n_esc, batch, N_ROTORS), dtype=np.float32)
-    pose_log = np.empty((n_vic, batch, 7))
-    pose_t_ns = np.empty(n_vic, dtype=np.int64)
-    ctrl_outputs: list[ControllerOutput] = []
-    ctrl_noise = np.empty((n_ctrl, batch, 6))
-    pending_vicon: list[tuple[int, Array, Array]] = []
-    n_pose = 0
-    w_cmd = state.rotor.copy()
-    ctrl_state = None
-    acc_meas = np.zeros((batch, 3))
-    gyro_meas = np.zeros((batch, 3))
-    w_meas = state.rotor.copy()
-    report_every = max(1, n_steps // 50)
+    # The loop is one compiled function (sim/kernel.py ``fly``); Python prepares its inputs.
+    t_ctrl = (np.arange(n_ctrl) * ctrl_div) * dt
+    force_x = np.zeros(n_steps + 1)
+    on, off = scenario.load_on_s, scenario.load_off_s
+    has_load = on is not None and off is not None
+    if on is not None and off is not None:
+        force_x = np.array([-load_tension(n * dt, on, off, sim) for n in range(n_steps + 1)])
+    fan = np.asarray(sim.fan_position, dtype=np.float64)
+    jet_axis = np.asarray(sim.fan_direction) / np.linalg.norm(sim.fan_direction)
+    mass_m, inertia_m, fbinv_m = model_rows(model)
+    k_est = gains(sim, dt * vic_div)
+    const = LoopConst(
+        n_steps=n_steps, dt=dt, imu_div=imu_div, vic_div=vic_div, esc_div=esc_div,
+        ctrl_div=ctrl_div, vicon_lat=lat, esc_delay=esc_delay, dt_imu=dt * imu_div,
+        mass=dyn.mass, tau=dyn.tau, w_min=plant.speed_min_rad_s, w_max=plant.speed_max_rad_s,
+        omega_h=omega_h, vib_accel=sim.vibration_accel, vib_gyro=sim.vibration_gyro,
+        accel_sigma=accel_sigma, gyro_sigma=gyro_sigma,
+        vicon_p_sigma=sim.vicon_position_sigma, vicon_q_sigma=sim.vicon_attitude_sigma,
+        rpm_quantum=sim.esc_rpm_quantum, k_p=k_est[0], k_v=k_est[1], k_q=k_est[2],
+        any_gust=bool(gust.any()), has_load=has_load, turb_rate_hz=TURBULENCE_RATE_HZ,
+        turb_intensity=sim.turbulence_intensity, jet_speed=sim.jet_speed,
+        jet_decay_length=sim.jet_decay_length, jet_width=sim.jet_width,
+    )  # fmt: skip
+    ctrl_noise = inj_scale * streams.injected
+    arrays = LoopArrays(
+        inertia=_rows(dyn.inertia), f1t=_rows(dyn.f1_t), f2t=_rows(dyn.f2_t), f1=_rows(plant.f1),
+        e1t=_rows(e1.T), e2t=_rows(e2.T), drag=_rows(drag), plate=_rows(plate),
+        plate_arm=_rows(plate_arm), hook_arm=_rows(hook_arm),
+        gust=np.ascontiguousarray(gust[:, 0]), vib_amp=_rows(streams.vib_amp), fan=_rows(fan),
+        jet_axis=_rows(jet_axis), jet_dir=_rows(jet_dir), turbulence=_rows(streams.turbulence),
+        accel_bias=_rows(streams.accel_bias), gyro_bias=_rows(streams.gyro_bias),
+        imu_noise=_rows(streams.imu_noise), vicon_noise=_rows(streams.vicon_noise),
+        ctrl_noise=_rows(ctrl_noise),
+        setpoint_index=np.searchsorted(scenario.setpoint_t, t_ctrl, side="right") - 1,
+        setpoint_p=_rows(scenario.setpoint_p), setpoint_q=_rows(scenario.setpoint_q),
+        force_x=force_x, prm=control_vector(params, filt), model_mass=mass_m,
+        model_inertia=inertia_m, model_fbinv=fbinv_m,
+    )  # fmt: skip
+    loop = LoopState(
+        xs=xs, est=pack_estimate(est), phase=_rows(streams.vib_phase.copy()),
+        rotor_hist=rotor_hist, w_cmd=state.rotor.copy(), w_applied=np.empty((batch, N_ROTORS)),
+        wind=np.zeros((batch, 3)), force_world=np.zeros((batch, 3)),
+        imu_now=np.zeros((batch, 6)), w_meas=state.rotor.copy(),
+        ctrl_in=np.empty((batch, kernels.N_IN)), ctrl_state=np.empty((batch, kernels.N_ST)),
+        counters=np.zeros(3, dtype=np.int64),
+    )  # fmt: skip
+    ctrl_log = np.empty((n_ctrl, batch, kernels.N_OUT))
+    logs = LoopLogs(
+        imu=np.empty((n_imu, batch, 6)), state=np.empty((n_imu, batch, 13)),
+        truth=np.empty((n_imu, batch, 13)), wrench=np.empty((n_imu, batch, 6)),
+        esc_rpm=np.empty((n_esc, batch, N_ROTORS), dtype=np.float32),
+        vicon_p=np.empty((n_vic, batch, 3)), vicon_q=np.empty((n_vic, batch, 4)), ctrl=ctrl_log,
+    )  # fmt: skip
+    if progress is None:
+        fly(0, n_steps + 1, const, arrays, loop, logs)
+    else:
+        chunk = max(1, n_steps // 50)
+        for n in range(0, n_steps + 1, chunk):
+            fly(n, n + chunk, const, arrays, loop, logs)
+            progress(min(1.0, (n + chunk) / n_steps))
+    # Vicon samples that arrive within the run are the pose log, stamped at their arrival.
+    n_pose = min(n_vic, max(0, (n_steps - lat) // vic_div + 1))  # j·vic_div + lat ≤ n_steps
+    pose_log = np.concatenate((logs.vicon_p[:n_pose], logs.vicon_q[:n_pose]), axis=-1)
+    pose_t_ns = (np.arange(n_pose, dtype=np.int64) * vic_div + lat) * step_ns
+    imu_log, state_log, truth_log = logs.imu, logs.state, logs.truth
+    wrench_log, esc_rpm_log = logs.wrench, logs.esc_rpm
 
-    for n in range(n_steps + 1):
-        t = n * dt
-        # Disturbances held over this step.
-        wind = np.zeros((batch, 3))
-        if gust.any():
-            speed = jet_speed_field(state.p, sim)
-            turb = streams.turbulence[min(int(t * TURBULENCE_RATE_HZ), n_turb - 1)]
-            wind = np.where(
-                gust,
-                speed[:, None] * (jet_dir + sim.turbulence_intensity * turb),
-                0.0,
-            )
-        force_world = np.zeros((batch, 3))
-        if scenario.load_on_s is not None and scenario.load_off_s is not None:
-            tension = load_tension(t, scenario.load_on_s, scenario.load_off_s, sim)
-            force_world[:, 0] = -tension
-        forcing = Forcing(w_cmd, wind, drag, plate_arm, plate, force_world, hook_arm)
-
-        if n % imu_div == 0:
-            k = n // imu_div
-            f_ext, tau_ext = external_wrench(state, forcing)
-            specific = dyn.specific_force(state.rotor, f_ext)
-            amp = streams.vib_amp * (state.rotor / omega_h) ** 2
-            c, s = np.cos(phase), np.sin(phase)
-            vib_a = sim.vibration_accel * (matvec(e1.T, amp * c) + matvec(e2.T, amp * s))
-            vib_g = sim.vibration_gyro * (matvec(e1.T, amp * s) - matvec(e2.T, amp * c))
-            acc_meas = (
-                specific + streams.accel_bias[k] + accel_sigma * streams.imu_noise[k, :, :3] + vib_a
-            )
-            gyro_meas = (
-                state.w + streams.gyro_bias[k] + gyro_sigma * streams.imu_noise[k, :, 3:] + vib_g
-            )
-            imu_log[k, :, :3] = acc_meas
-            imu_log[k, :, 3:] = gyro_meas
-            est = (
-                predict(est, acc_meas, gyro_meas, dt * imu_div) if n else est._replace(w=gyro_meas)
-            )
-            while pending_vicon and pending_vicon[0][0] <= n:
-                _, p_m, q_m = pending_vicon.pop(0)
-                est = correct(est, p_m, q_m, dt * vic_div, sim)
-            state_log[k] = np.concatenate(est, axis=-1)
-            truth_log[k] = np.concatenate(state[:4], axis=-1)
-            wrench_log[k, :, :3] = f_ext
-            wrench_log[k, :, 3:] = tau_ext
-        if n % esc_div == 0:
-            delayed = (
-                rotor_hist[(n - esc_delay) % (esc_delay + 1)] if n >= esc_delay else rotor_hist[0]
-            )
-            rpm = np.round(rad_s_to_rpm(delayed) / sim.esc_rpm_quantum) * sim.esc_rpm_quantum
-            rpm32 = rpm.astype(np.float32)
-            esc_rpm_log[n // esc_div] = rpm32
-            w_meas = rpm_to_rad_s(rpm32)
-        if n % vic_div == 0:
-            j = n // vic_div
-            p_m = state.p + sim.vicon_position_sigma * streams.vicon_noise[j, :, :3]
-            q_m = quat_multiply(
-                state.q, quat_exp(sim.vicon_attitude_sigma * streams.vicon_noise[j, :, 3:])
-            )
-            q_m = np.where(q_m[:, :1] < 0, -q_m, q_m)
-            pending_vicon.append((n + lat, p_m, q_m))
-            if n + lat <= n_steps:
-                pose_log[n_pose, :, :3] = p_m
-                pose_log[n_pose, :, 3:] = q_m
-                pose_t_ns[n_pose] = (n + lat) * step_ns
-                n_pose += 1
-        if n % ctrl_div == 0:
-            kc = n // ctrl_div
-            i_sp = int(np.searchsorted(scenario.setpoint_t, t, side="right")) - 1
-            noise = inj_scale * streams.injected[kc]
-            ctrl_noise[kc] = noise
-            inputs = ControllerInputs(
-                est.p, est.v, est.q, est.w, acc_meas, gyro_meas, w_meas,
-                np.broadcast_to(scenario.setpoint_p[i_sp], (batch, 3)),
-                np.broadcast_to(scenario.setpoint_q[i_sp], (batch, 4)),
-                noise,
-            )  # fmt: skip
-            out, ctrl_state = controller_step(inputs, ctrl_state, params, model, filt)
-            ctrl_outputs.append(out)
-            w_cmd = out.w_cmd
-        if n == n_steps:
-            break
-        step_compiled(dyn, xs, forcing, dt)
-        state = unpack(xs)
-        phase = phase + state.rotor * dt
-        rotor_hist[(n + 1) % (esc_delay + 1)] = state.rotor
-        if progress is not None and n % report_every == 0:
-            progress(n / n_steps)
-    if progress is not None:
-        progress(1.0)
-
-    stacked = stack_outputs(ctrl_outputs)
+    stacked = _stacked_outputs(ctrl_log)
     return [
         collect_run(
             i, specs[i], scenario, config, sim, step_ns, imu_div, esc_div, ctrl_div,
-            imu_log, state_log, truth_log, wrench_log, esc_rpm_log, pose_log[:n_pose],
-            pose_t_ns[:n_pose], stacked, ctrl_noise, rate_hz,
+            imu_log, state_log, truth_log, wrench_log, esc_rpm_log, pose_log,
+            pose_t_ns, stacked, ctrl_noise, rate_hz,
         )
         for i in range(batch)
     ]  # fmt: skip
