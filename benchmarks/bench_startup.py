@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
-COMMANDS = ("fahex-sim", "fahex-ingest", "fahex-replay", "fahex-report")
+COMMANDS = ("fahex-sim", "fahex-ingest", "fahex-replay", "fahex-report", "fahex-identify")
 HELP_BUDGET_MS = 500.0
 SHORT_TARGET, LONG_TARGET = 3.0, 8.0  # issue 9: fahex-ingest this many times faster than AnyReader
 

@@ -7,7 +7,7 @@ for none: quaternion components, counts, names); ``t`` is seconds on the run's c
 Frames: world ENU, body FLU, quaternions scalar first (docs/logs.md#tidy-tables, which lists
 these tables and is checked against them by ``tests/test_contract_schema.py``).
 
-This module imports only numpy (pandas inside the functions that build frames).
+This module imports nothing heavy at import time (numpy and pandas inside the functions).
 """
 
 from __future__ import annotations
@@ -17,12 +17,13 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, NamedTuple
 
-import numpy as np
-import numpy.typing as npt
-
 from fahex_analysis.errors import FahexError
 
+# numpy loads inside the functions: flightlog imports this module, and the commands' --help
+# (which imports flightlog for the identifiers) must not pay numpy's ~0.25 s.
 if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
     import pandas as pd
 
     from fahex_analysis.columns import Columns
@@ -224,6 +225,8 @@ def table_spec(name: str) -> TableSpec:
 
 def _dtype_of(values: object) -> Dtype | None:
     """Which declared dtype a column's values (array, Series) have (None: none of them)."""
+    import numpy as np
+
     dtype = getattr(values, "dtype", None)
     kind = getattr(dtype, "kind", "O")
     if kind == "f" and dtype == np.float64:
@@ -257,6 +260,8 @@ def table_problems(
     declared dtype (strings: ``str`` or missing). ``complete``: every declared column present
     (a producer's tables); False for a foreign log's, which may lack controller internals.
     """
+    import numpy as np
+
     spec = table_spec(name)
     have = [str(c) for c in table.columns] if hasattr(table, "columns") else list(table)
     problems: list[str] = []
@@ -321,6 +326,8 @@ def check_table(
 
 def empty_column(dtype: Dtype, n: int = 0) -> npt.NDArray[np.generic]:
     """``n`` missing values of ``dtype``: NaN floats, None strings; ints 0, bools False."""
+    import numpy as np
+
     if dtype is Dtype.FLOAT:
         return np.full(n, np.nan)
     if dtype is Dtype.STRING:

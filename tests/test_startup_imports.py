@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-COMMANDS = ("sim", "ingest", "replay", "report")
+COMMANDS = ("sim", "ingest", "replay", "report", "identify", "calibrate", "refly")
 # Seconds to import each on a quiet machine; none is needed to parse arguments or print --help.
 HEAVY = (
     "scipy.signal",
@@ -27,6 +27,7 @@ HEAVY = (
     "pymavlink",
     "pyulog",
     "pandas",
+    "numpy",  # ~0.25 s: the identifiers, the table declarations and the parsers need none of it
 )
 
 _PROBE = """
