@@ -418,13 +418,16 @@ class McapWalker:
     def _gather_group(
         self, group: list[tuple[bytes, dict[int, npt.NDArray[np.int64]], int]]
     ) -> bool:
-        """``_gather_indexed`` for consecutive chunks joined into one buffer; False: do them singly.
+        """Hand each channel the records the message indexes of ``group`` list; False: doubt.
 
-        The per-call cost of numpy, not the bytes, is what gathering a 1 MB chunk costs: handing
-        each channel the messages of ~16 chunks in one call cuts that cost ~16-fold. The checks are
-        those of ``_gather_indexed``, made per record against the bounds of its own chunk; nothing
-        is handed over unless every record of every chunk passes them.
+        The fast path of undamaged chunks, no walk by record headers. The per-call cost of numpy,
+        not the bytes, is what gathering a 1 MB chunk costs, so consecutive chunks are joined
+        into one buffer and each channel gets the records of the whole group in one call (~16
+        chunks: ~16-fold fewer calls). Every record is checked as ``_gather`` checks it (opcode,
+        length inside its own chunk) and must carry the channel id its index names; on any doubt
+        nothing is handed over, and the caller gathers the chunks one by one (``_flush``).
         """
+        single = len(group) == 1
         sizes = np.array([len(inner) for inner, _, _ in group], dtype=np.int64)
         bases = np.concatenate([[0], np.cumsum(sizes)[:-1]])
         parts: dict[int, tuple[list[npt.NDArray[np.int64]], list[int]]] = {}
@@ -435,12 +438,16 @@ class McapWalker:
                     local.append(o)
                     chunks.append(i)
         total = int(sizes.sum())
-        # One buffer reused by every group: a fresh 16 MB per group costs its page faults.
-        if len(self._group_buffer) < total:
-            self._group_buffer = bytearray(total)
-        data = memoryview(self._group_buffer)[:total]
-        for (inner, _, _), base in zip(group, bases.tolist(), strict=True):
-            data[base : base + len(inner)] = inner
+        data: bytes | memoryview
+        if single:
+            data = group[0][0]
+        else:
+            # One buffer reused by every group: a fresh 16 MB per group costs its page faults.
+            if len(self._group_buffer) < total:
+                self._group_buffer = bytearray(total)
+            data = memoryview(self._group_buffer)[:total]
+            for (inner, _, _), base in zip(group, bases.tolist(), strict=True):
+                data[base : base + len(inner)] = inner
         buf = np.frombuffer(data, dtype=np.uint8)
         if len(buf) < _MESSAGE_HEAD:
             return False
@@ -456,7 +463,9 @@ class McapWalker:
             o = np.concatenate(local) + start
             # In record order within each chunk (then across chunks too, as bases grow).
             if len(o) > 1 and not bool((o[1:] > o[:-1]).all()):
-                return False
+                if not single:
+                    return False
+                o = np.unique(o)  # record order, each record once (as the general path has it)
             if not bool(((o >= start) & (o + _MESSAGE_HEAD <= end)).all()):
                 return False
             head = heads[o]
@@ -684,46 +693,8 @@ class McapWalker:
         return len(offsets)
 
     def _gather_indexed(self, data: bytes, by_channel: dict[int, npt.NDArray[np.int64]]) -> bool:
-        """Hand each channel the records its message index lists; False: walk by headers instead.
-
-        The fast path of an undamaged chunk: no sort of all offsets, no split by channel. Every
-        record is checked as ``_gather`` checks it (opcode, length inside the chunk) and must
-        carry the channel id its index names; on any doubt nothing is handed over and the
-        caller gathers the chunk through ``_gather``, which warns and skips what is damaged.
-        """
-        n_data = len(data)
-        buf = np.frombuffer(data, dtype=np.uint8)
-        if n_data < _MESSAGE_HEAD:
-            return False
-        heads = _windows(buf, _MESSAGE_HEAD)
-        todo: list[tuple[Channel, npt.NDArray[np.int64], npt.NDArray[np.int64], Any]] = []
-        for cid, o in by_channel.items():
-            if not len(o):
-                continue
-            out = self._out(int(cid))
-            if out is None:
-                return False  # orphans: counted by the general path
-            if len(o) > 1 and not bool((o[1:] > o[:-1]).all()):
-                o = np.unique(o)  # record order, each record once (as the general path has it)
-            if int(o[0]) < 0 or int(o[-1]) + _MESSAGE_HEAD > n_data:
-                return False
-            head = heads[o]
-            length = np.ascontiguousarray(head[:, 1:9]).view("<u8").ravel()
-            channel = np.ascontiguousarray(head[:, 9:11]).view("<u2").ravel()
-            # uint64 compare first: a damaged huge length must not wrap when made int64.
-            ok = (head[:, 0] == _OP_MESSAGE) & (channel == cid) & (length <= n_data)
-            if not bool(ok.all()):
-                return False
-            length = length.astype(np.int64)
-            if not bool(((length >= _MESSAGE_HEAD - 9) & (o + 9 + length <= n_data)).all()):
-                return False
-            todo.append((out, o, length - (_MESSAGE_HEAD - 9), head))
-        for out, o, size, head in todo:
-            if out.mode in (Gather.SKIP, Gather.FAILED):
-                continue
-            log_ns = np.ascontiguousarray(head[:, 15:23]).view("<u8").ravel().astype(np.int64)
-            self._hand(out, data, buf, o, size, log_ns)
-        return True
+        """``_gather_group`` of one chunk (records listed by its message indexes); False: doubt."""
+        return self._gather_group([(data, by_channel, -1)])
 
     def _hand(
         self,

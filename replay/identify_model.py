@@ -13,15 +13,15 @@ per-rotor c_f scales, CoM offset and drag (so ``plant_model`` is the whole ident
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fahex_analysis.errors import ConfigError
+from fahex_analysis.toml_text import toml_value
 from fahex_analysis.vehicle import (
     N_ROTORS,
     ControlModel,
@@ -111,21 +111,7 @@ class Identification:
         """One row per parameter: name, value, low, high, nominal, identifiable, why, unit."""
         import pandas as pd
 
-        return pd.DataFrame(
-            [
-                {
-                    "name": p.name,
-                    "value": p.value,
-                    "low": p.low,
-                    "high": p.high,
-                    "nominal": p.nominal,
-                    "identifiable": p.identifiable,
-                    "why": p.why,
-                    "unit": p.unit,
-                }
-                for p in self.parameters
-            ]
-        )
+        return pd.DataFrame([asdict(p) for p in self.parameters])
 
 
 def nominal_values(config: VehicleConfig) -> dict[str, float]:
@@ -207,28 +193,8 @@ def plant_as(nominal: VehicleConfig, vehicle: VehicleConfig, where: str) -> Vehi
 # --- TOML ---------------------------------------------------------------------------------------
 
 
-def _toml_value(value: object) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        escaped = value.replace("\\", "\\\\").replace('"', '\\"')
-        escaped = "".join(c if c.isprintable() else f"\\u{ord(c):04x}" for c in escaped)
-        return f'"{escaped}"'
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} to TOML")
-
-
 def _table(name: str, values: Mapping[str, object]) -> list[str]:
-    return [f"[{name}]", *(f"{k} = {_toml_value(v)}" for k, v in values.items()), ""]
+    return [f"[{name}]", *(f"{k} = {toml_value(v)}" for k, v in values.items()), ""]
 
 
 def config_tables(config: VehicleConfig) -> dict[str, dict[str, object]]:
@@ -288,15 +254,7 @@ def vehicle_toml(config: VehicleConfig, result: Identification, sources: Sequenc
     for p in result.parameters:
         lines += _table(
             f"identification.parameters.{p.name}",
-            {
-                "value": p.value,
-                "low": p.low,
-                "high": p.high,
-                "nominal": p.nominal,
-                "identifiable": p.identifiable,
-                "why": p.why,
-                "unit": p.unit,
-            },
+            {k: v for k, v in asdict(p).items() if k != "name"},
         )
     return "\n".join(lines)
 

@@ -19,7 +19,6 @@ import pandas as pd
 from markupsafe import Markup
 
 import fahex_analysis
-from fahex_analysis.atomic import clean_stale, new_staging, swap_in, writing
 from fahex_analysis.flightlog import RunId
 from fahex_analysis.metrics import RunMetrics
 from fahex_analysis.report.tables import (
@@ -218,21 +217,11 @@ def write_comparison_csv(comparison: RunComparison, path: Path) -> Path:
 
 def write_comparison(comparison: RunComparison, out_dir: Path) -> Path:
     """Write compare.csv, compare.tex and index.html to ``out_dir`` (staged, swapped in)."""
-    from fahex_analysis.report.outputs import MARKER
+    from fahex_analysis.report.outputs import staged_report
 
     out_dir = Path(out_dir).absolute()
-    with writing(out_dir):
-        clean_stale(out_dir)
-        staging = new_staging(out_dir)
-        try:
-            (staging / MARKER).write_text(f"fahex-analysis {fahex_analysis.__version__}\n", "utf-8")
-            write_comparison_csv(comparison, staging / CSV_NAME)
-            (staging / TEX_NAME).write_text(render_comparison_tex(comparison), encoding="utf-8")
-            (staging / HTML_NAME).write_text(render_comparison_html(comparison), encoding="utf-8")
-            swap_in(staging, out_dir)
-        except BaseException:
-            import shutil
-
-            shutil.rmtree(staging, ignore_errors=True)
-            raise
+    with staged_report(out_dir) as staging:
+        write_comparison_csv(comparison, staging / CSV_NAME)
+        (staging / TEX_NAME).write_text(render_comparison_tex(comparison), encoding="utf-8")
+        (staging / HTML_NAME).write_text(render_comparison_html(comparison), encoding="utf-8")
     return out_dir

@@ -20,7 +20,6 @@ from markupsafe import Markup
 from numpy.typing import NDArray
 
 import fahex_analysis
-from fahex_analysis.atomic import clean_stale, new_staging, swap_in, writing
 from fahex_analysis.control.params import Gains, default_params
 from fahex_analysis.replay.identify_model import (
     Identification,
@@ -344,23 +343,13 @@ def write_identification_report(
     result: Identification, config: VehicleConfig, out_dir: Path
 ) -> Path:
     """Write identification.csv, .tex and index.html to ``out_dir`` (staged, swapped in)."""
-    from fahex_analysis.report.outputs import MARKER
+    from fahex_analysis.report.outputs import staged_report
 
     out_dir = Path(out_dir).absolute()
     tex = render_identification_tex(result, config)
     html = render_identification_html(result, config)
-    with writing(out_dir):
-        clean_stale(out_dir)
-        staging = new_staging(out_dir)
-        try:
-            (staging / MARKER).write_text(f"fahex-analysis {fahex_analysis.__version__}\n", "utf-8")
-            write_identification_csv(result, staging / CSV_NAME)
-            (staging / TEX_NAME).write_text(tex, encoding="utf-8")
-            (staging / HTML_NAME).write_text(html, encoding="utf-8")
-            swap_in(staging, out_dir)
-        except BaseException:
-            import shutil
-
-            shutil.rmtree(staging, ignore_errors=True)
-            raise
+    with staged_report(out_dir) as staging:
+        write_identification_csv(result, staging / CSV_NAME)
+        (staging / TEX_NAME).write_text(tex, encoding="utf-8")
+        (staging / HTML_NAME).write_text(html, encoding="utf-8")
     return out_dir

@@ -18,7 +18,8 @@ import os
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -557,6 +558,26 @@ def check_report_target(out_dir: Path | str) -> None:
     check_output_dir(Path(out_dir).absolute(), marker=MARKER, tool="fahex-report")
 
 
+@contextmanager
+def staged_report(target: Path, what: str = "cannot write") -> Iterator[Path]:
+    """A staging folder for the report folder ``target``: filled by the caller, then swapped in.
+
+    Stale staging folders of dead runs are removed first; the staging folder gets the report
+    marker (``MARKER``) and replaces ``target`` whole when the block ends; on any error it is
+    removed and ``target`` stays as it was. ``what``: ``writing``'s words for an OSError.
+    """
+    clean_stale(target)
+    with writing(target, what):
+        staging = new_staging(target)
+        try:
+            (staging / MARKER).write_text(f"fahex-analysis {fahex_analysis.__version__}\n", "utf-8")
+            yield staging
+            swap_in(staging, target)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+
+
 def _stage_report(
     staging: Path,
     metrics_df: pd.DataFrame,
@@ -571,7 +592,6 @@ def _stage_report(
 ) -> tuple[Path | None, list[str], list[Path], list[_FigureOut]]:
     """Write every report file into ``staging``; (pdf, warnings, table paths, figures)."""
     warnings: list[str] = []
-    (staging / MARKER).write_text(f"fahex-analysis {fahex_analysis.__version__}\n", "utf-8")
     write_metrics_csv(metrics_df, staging / "metrics.csv")
     doc = metrics_document(
         metrics_df, provenance=prov, windows_by_case=windows, extra=metrics_json_extra
@@ -647,28 +667,23 @@ def write_report(
         None if comparisons_df is None else build_comparison_table(comparisons_df, opts.tables)
     )
     check_report_target(target)
-    clean_stale(target)
-    with writing(target, "cannot write the report; the previous report is unchanged"):
-        staging = new_staging(target)
-        try:
-            pdf, warnings, table_paths, figures_out = _stage_report(
-                staging,
-                metrics_df,
-                series,
-                windows,
-                extra_figures,
-                prov,
-                metrics_json_extra,
-                opts,
-                comparisons,
-                skipped,
-            )
-            if before_swap is not None:
-                before_swap()
-            swap_in(staging, target)
-        except BaseException:
-            shutil.rmtree(staging, ignore_errors=True)
-            raise
+    with staged_report(
+        target, "cannot write the report; the previous report is unchanged"
+    ) as staging:
+        pdf, warnings, table_paths, figures_out = _stage_report(
+            staging,
+            metrics_df,
+            series,
+            windows,
+            extra_figures,
+            prov,
+            metrics_json_extra,
+            opts,
+            comparisons,
+            skipped,
+        )
+        if before_swap is not None:
+            before_swap()
 
     def moved(p: Path) -> Path:
         return target / p.relative_to(staging)

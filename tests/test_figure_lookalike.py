@@ -13,14 +13,14 @@ one-layout save) moved axes by a pixel or two and failed this at 0.055–0.134;
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 import pytest
+from figure_styles import full_faces
 
 from fahex_analysis.flightlog import RunId
 from fahex_analysis.report import figures as figs
@@ -114,24 +114,9 @@ def _worst(a: FloatArray, b: FloatArray) -> float:
     return float(np.max(np.abs(a - b)))
 
 
-@contextlib.contextmanager
-def _full_faces() -> Iterator[None]:
-    """The report's style without the cut font, as figures were made before issue 14."""
-    import matplotlib
-
-    @contextlib.contextmanager
-    def plain() -> Iterator[None]:
-        with matplotlib.rc_context(dict(figs._STYLE)):
-            yield
-
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(figs, "_style", plain)
-        yield
-
-
 def _previous(make: Make, png: Path) -> FloatArray:
     """The rendering before issue 14: every sample, full faces, plain savefig."""
-    with _full_faces(), figs._style():
+    with full_faces(), figs._style():
         make(False).savefig(png, format="png", dpi=DPI)
     return _grey_tiles(png)
 

@@ -59,8 +59,10 @@ def test_grouped_gather_equals_chunk_by_chunk(
     gather_group = mcap_walker.McapWalker._gather_group
 
     def counting(self: mcap_walker.McapWalker, group: list) -> bool:
-        taken.append(gather_group(self, group))
-        return taken[-1]
+        done = gather_group(self, group)
+        if len(group) > 1:  # groups of one are the chunk-by-chunk read
+            taken.append(done)
+        return done
 
     monkeypatch.setattr(mcap_walker.McapWalker, "_gather_group", counting)
     prov = _same(path, monkeypatch)

@@ -9,14 +9,12 @@ outside the cut falls back to the full face, and two saves are byte-identical.
 
 from __future__ import annotations
 
-import contextlib
 import re
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pytest
+from figure_styles import full_faces
 
 from fahex_analysis.report import figures as figs
 
@@ -28,20 +26,6 @@ def _wrench(title: str) -> figs.Figure:
         rng.normal(0.0, 0.1, (t.size, 6)), columns=["fx", "fy", "fz", "mx", "my", "mz"]
     )
     return figs.figure_disturbance(w.assign(t=t), [("load", 1.0, 3.0)], title=title)
-
-
-@contextlib.contextmanager
-def _full_faces() -> Iterator[None]:
-    import matplotlib
-
-    @contextlib.contextmanager
-    def plain() -> Iterator[None]:
-        with matplotlib.rc_context(dict(figs._STYLE)):
-            yield
-
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(figs, "_style", plain)
-        yield
 
 
 def _previous_save(fig: figs.Figure, png: Path) -> None:
@@ -60,7 +44,7 @@ def _pixels(png: Path) -> np.ndarray:
 
 def test_cut_font_and_fixed_ticks_change_no_pixel(tmp_path: Path) -> None:
     title = "exp2_indi_nominal_01 ±0.5 N·m, 8°"  # non-ASCII glyphs of the cut
-    with _full_faces():
+    with full_faces():
         _previous_save(_wrench(title), tmp_path / "before.png")
     figs.save_figure(_wrench(title), tmp_path, "now", dpi=100)
     np.testing.assert_array_equal(_pixels(tmp_path / "before.png"), _pixels(tmp_path / "now.png"))
@@ -88,7 +72,7 @@ def test_pdf_embeds_truetype_from_the_cut_and_is_deterministic(tmp_path: Path) -
 def test_a_glyph_outside_the_cut_falls_back_to_the_full_face(tmp_path: Path) -> None:
     pdf, png = figs.save_figure(_wrench("run € 1"), tmp_path, "euro", dpi=100)  # € is not cut
     assert b"/Type3" not in pdf.read_bytes() and len(_fonts(pdf)) >= 2
-    with _full_faces():
+    with full_faces():
         _previous_save(_wrench("run € 1"), tmp_path / "before.png")
     np.testing.assert_array_equal(_pixels(tmp_path / "before.png"), _pixels(png))
 

@@ -40,6 +40,7 @@ from fahex_analysis.sim.params import SimParams
 from fahex_analysis.sim.records import RunSummary, SimResult
 from fahex_analysis.sim.scenario import RunSpec, make_spec
 from fahex_analysis.sim.targets import Cell, CellKey, Targets
+from fahex_analysis.toml_text import toml_value
 from fahex_analysis.vehicle import N_ROTORS, default_config_path, read_config_toml
 
 Array = NDArray[np.float64]
@@ -289,35 +290,6 @@ def changes_for(
 
 _HEADER = re.compile(r"^\s*\[\[?\s*([^\[\]#]+?)\s*\]\]?\s*(#.*)?$")
 _KEY = r"^(\s*{key}\s*=\s*)"
-
-
-def toml_value(value: object) -> str:
-    """A TOML literal for a number, string, bool, list or (inline) table."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        text = repr(value)
-        return text if any(c in text for c in ".en") else text + ".0"
-    if isinstance(value, str):
-        escaped = value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
-        return f'"{escaped}"'
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return (
-            "{ " + ", ".join(f"{_toml_key(k)} = {toml_value(v)}" for k, v in value.items()) + " }"
-        )
-    raise TypeError(f"no TOML literal for {value!r}")
-
-
-def _toml_key(key: str) -> str:
-    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else toml_value(key)
 
 
 def _table_of(line: str) -> str | None:
@@ -757,5 +729,4 @@ __all__ = [
     "plan_specs",
     "render_config",
     "select_unknowns",
-    "toml_value",
 ]
