@@ -45,7 +45,7 @@ from rosbags.typesys.base import TypesysError
 
 from fahex_analysis.errors import LogFormatError
 from fahex_analysis.flightlog import Provenance
-from fahex_analysis.ingest.channels import Channel, Gather
+from fahex_analysis.ingest.channels import Channel, Gather, gather_rows
 from fahex_analysis.ingest.checksum import crc32
 from fahex_analysis.ingest.errtext import one_line
 from fahex_analysis.ingest.inflate import chunk_limit_problem, inflate
@@ -105,20 +105,6 @@ def _inflated(compression: str, data: bytes, size: int, *, partial: bool = False
         return inflate(compression, data, size, partial=partial)
     except ValueError as exc:  # inflate's documented signal for damaged data (zstd, lz4, bz2)
         raise DamagedRecord(str(exc)) from exc
-
-
-def _windows(buf: npt.NDArray[np.uint8], width: int) -> npt.NDArray[np.uint8]:
-    """Every ``width``-byte window of ``buf`` as rows of a strided view (no copy).
-
-    What ``sliding_window_view(buf, width)`` gives, without its ~0.1 ms of argument checks,
-    which ran several times per chunk and channel. Row gathers from it copy whole rows with no
-    (n, width) index array.
-    """
-    if width == 0:
-        return np.zeros((len(buf) + 1, 0), dtype=np.uint8)  # empty payloads
-    if width > len(buf):
-        raise ValueError(f"window of {width} bytes in a buffer of {len(buf)}")
-    return np.ndarray((len(buf) - width + 1, width), np.uint8, buffer=buf, strides=(1, 1))
 
 
 @dataclass
@@ -451,7 +437,6 @@ class McapWalker:
         buf = np.frombuffer(data, dtype=np.uint8)
         if len(buf) < _MESSAGE_HEAD:
             return False
-        heads = _windows(buf, _MESSAGE_HEAD)
         todo: list[tuple[Channel, npt.NDArray[np.int64], npt.NDArray[np.int64], Any]] = []
         for cid, (local, chunks) in parts.items():
             out = self._out(cid)
@@ -468,7 +453,7 @@ class McapWalker:
                 o = np.unique(o)  # record order, each record once (as the general path has it)
             if not bool(((o >= start) & (o + _MESSAGE_HEAD <= end)).all()):
                 return False
-            head = heads[o]
+            head = gather_rows(buf, o, _MESSAGE_HEAD)
             length = np.ascontiguousarray(head[:, 1:9]).view("<u8").ravel()
             channel = np.ascontiguousarray(head[:, 9:11]).view("<u2").ravel()
             room = (end - o - 9).astype(np.uint64)  # > 0: o + HEAD <= end was checked
@@ -668,7 +653,7 @@ class McapWalker:
             offsets = offsets[keep]
             if len(offsets) == 0:
                 return 0
-        head = _windows(buf, _MESSAGE_HEAD)[offsets]
+        head = gather_rows(buf, offsets, _MESSAGE_HEAD)
         ok = head[:, 0] == _OP_MESSAGE
         length = np.ascontiguousarray(head[:, 1:9]).view("<u8").ravel().astype(np.int64)
         ok &= (length >= _MESSAGE_HEAD - 9) & (offsets + 9 + length <= len(data))
@@ -715,9 +700,8 @@ class McapWalker:
         if out.mode == Gather.BULK:
             assert out.bulk is not None
             if uniform:
-                rows = _windows(buf, int(s[0]))[o + _MESSAGE_HEAD]
                 try:
-                    out.bulk.add(out, rows, log_ns)
+                    out.bulk.add(out, buf, o + _MESSAGE_HEAD, int(s[0]), log_ns)
                     return
                 except NotFixedLayout:
                     pass
@@ -727,7 +711,7 @@ class McapWalker:
             out.mode, out.bulk = Gather.RAW, None
         out.log_parts.append(log_ns)
         if uniform:
-            out.payload_parts.append(_windows(buf, int(s[0]))[o + _MESSAGE_HEAD])
+            out.payload_parts.append(gather_rows(buf, o + _MESSAGE_HEAD, int(s[0])))
         else:
             out.payload_parts.append(
                 [

@@ -141,9 +141,12 @@ def _outlier_rows(t_ns: np.ndarray) -> np.ndarray:
     flagged = np.zeros(t_ns.size, dtype=bool)
     if t_ns.size < 3:
         return flagged
-    order = np.argsort(t_ns, kind="mergesort")
+    # A reader's table is almost always in order already: then the stamps are their own sort.
+    in_order = bool((t_ns[1:] >= t_ns[:-1]).all())
+    order = np.arange(t_ns.size) if in_order else np.argsort(t_ns, kind="mergesort")
+    ordered = t_ns if in_order else t_ns[order]
     # float64 differences: int64 ones could overflow between stamps of opposite extremes.
-    jumps = np.flatnonzero(np.diff(t_ns[order].astype(np.float64)) > OUTLIER_GAP_S * 1e9)
+    jumps = np.flatnonzero(np.diff(ordered.astype(np.float64)) > OUTLIER_GAP_S * 1e9)
     if not jumps.size:
         return flagged
     bounds = np.concatenate(([0], jumps + 1, [t_ns.size]))
@@ -200,8 +203,11 @@ def _rate_drops(t_ns: np.ndarray, n_windows: int, window_s: float, minimum: floa
     k += _window_edge(k + 1, window_s) <= elapsed
     last = _window_edge(np.array([n_windows]), window_s)[0]
     k[(k == n_windows) & (elapsed == last)] = n_windows - 1  # the last window is closed
-    occupied, counts = np.unique(k[(k >= 0) & (k < n_windows)], return_counts=True)
-    empty = n_windows - occupied.size
+    inside = k[(k >= 0) & (k < n_windows)]
+    # Sorted stamps give sorted window indices: their runs are the windows, no sort needed.
+    starts = np.flatnonzero(np.concatenate(([True], inside[1:] != inside[:-1])))
+    counts = np.diff(np.append(starts, inside.size)) if inside.size else starts
+    empty = n_windows - starts.size if inside.size else n_windows
     return int(np.count_nonzero(counts < minimum)) + (empty if minimum > 0 else 0)
 
 
@@ -242,8 +248,16 @@ def _groups(codes: npt.NDArray[np.int64]) -> list[npt.NDArray[np.intp]]:
     return [part for part in parts if codes[part[0]] >= 0]
 
 
-def _duplicated(t_ns: npt.NDArray[np.int64], codes: npt.NDArray[np.int64] | None) -> np.ndarray:
-    """Rows repeating an earlier row's (stamp, key): every copy but the first in table order."""
+def _duplicated(
+    t_ns: npt.NDArray[np.int64],
+    codes: npt.NDArray[np.int64] | None,
+    groups: list[npt.NDArray[np.intp]] | None = None,
+) -> np.ndarray:
+    """Rows repeating an earlier row's (stamp, key): every copy but the first in table order.
+
+    ``groups`` (``_groups(codes)``, each group's stamps already in order, as cleaning leaves
+    them) lets each group be checked by neighbours instead of one sort of the whole table.
+    """
     flagged = np.zeros(len(t_ns), dtype=bool)
     if len(t_ns) < 2:
         return flagged
@@ -253,6 +267,14 @@ def _duplicated(t_ns: npt.NDArray[np.int64], codes: npt.NDArray[np.int64] | None
             return flagged
         order = np.argsort(t_ns, kind="stable")
         same = t_ns[order][1:] == t_ns[order][:-1]
+    elif groups is not None:
+        for rows in groups:
+            stamps = t_ns[rows]
+            flagged[rows[1:][stamps[1:] == stamps[:-1]]] = True
+        keyless = np.flatnonzero(codes < 0)  # duplicates only of each other, in any order
+        if len(keyless) > 1:
+            flagged[keyless] = _duplicated(t_ns[keyless], None)
+        return flagged
     else:
         order = np.lexsort((codes, t_ns))  # stable: equal pairs keep the table's order
         same = (t_ns[order][1:] == t_ns[order][:-1]) & (codes[order][1:] == codes[order][:-1])
@@ -358,7 +380,7 @@ def clean_columns_stats(
     if "t_ns" not in frame:
         raise ValueError(f"table '{name}' has no t_ns column (columns: {frame.columns})")
     frame = frame.copy()
-    frame["t_ns"] = np.asarray(frame["t_ns"]).astype(np.int64)
+    frame["t_ns"] = np.asarray(frame["t_ns"]).astype(np.int64, copy=False)
     key = GROUP_KEYS.get(name)
     if key is not None and key not in frame:
         key = None
@@ -370,22 +392,26 @@ def clean_columns_stats(
         frame = frame.take(~outliers)
 
     codes = None if key is None else _group_codes(frame[key])
+    groups = None if codes is None else _groups(codes)
     t_ns = frame["t_ns"]
-    if codes is None:
+    if groups is None:
         backwards = _count_backwards(t_ns)
     else:
-        backwards = sum(_count_backwards(t_ns[rows]) for rows in _groups(codes))
+        backwards = sum(_count_backwards(t_ns[rows]) for rows in groups)
     if backwards:
         # A stable sort keeps the reader's order among equal stamps (first copy wins below).
         order = np.argsort(t_ns, kind="stable")
         frame = frame.take(order)
         codes = None if codes is None else codes[order]
+        groups = None if codes is None else _groups(codes)
 
-    duplicated = _duplicated(frame["t_ns"], codes)
+    # Each group's stamps are in order now (sorted, or none ran backwards).
+    duplicated = _duplicated(frame["t_ns"], codes, groups)
     duplicates = int(np.count_nonzero(duplicated))
     if duplicates:
         frame = frame.take(~duplicated)
         codes = None if codes is None else codes[~duplicated]
+        groups = None if codes is None else _groups(codes)
 
     frame, nan_samples = _nan_rows(frame)
     frame = _physical(name, frame, provenance, source)
@@ -405,7 +431,7 @@ def clean_columns_stats(
         if codes is None:
             gaps, drops, rate_hz, max_gap_s = _gaps_and_drops(t_ns)
         else:
-            per_group = [_gaps_and_drops(t_ns[rows]) for rows in _groups(codes)]
+            per_group = [_gaps_and_drops(t_ns[rows]) for rows in groups or []]
             if per_group:
                 gaps = sum(p[0] for p in per_group)
                 drops = sum(p[1] for p in per_group)

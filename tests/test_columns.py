@@ -66,11 +66,16 @@ def test_columns_reject_ragged_and_2d() -> None:
     assert table["z"].tolist() == [0.5, 0.5, 0.5]
 
 
-def _messy_esc(rng: np.random.Generator) -> pd.DataFrame:
-    """Long-form ESC rows with backwards time, duplicates per rotor, Inf, NaN and a missing key."""
+def _messy_esc(rng: np.random.Generator, backwards: bool = True) -> pd.DataFrame:
+    """Long-form ESC rows with backwards time, duplicates per rotor, Inf, NaN and a missing key.
+
+    Without ``backwards`` every rotor's stamps are in order: duplicates are then found per
+    rotor by neighbours, not by one sort of the table (another code path).
+    """
     n = 400
     t_ns = np.repeat(np.arange(n // 4, dtype=np.int64) * 2_000_000, 4)
-    t_ns[50:60] = t_ns[50:60][::-1]
+    if backwards:
+        t_ns[50:60] = t_ns[50:60][::-1]
     rotor = np.tile(np.array([1, 2, 3, 4], dtype=np.float64), n // 4)
     rotor[77] = np.nan
     speed = rng.uniform(100.0, 600.0, n)
@@ -78,6 +83,9 @@ def _messy_esc(rng: np.random.Generator) -> pd.DataFrame:
     speed[[11, 300]] = np.nan
     speed[12] = -5.0  # impossible rotor speed
     frame = pd.DataFrame({"t_ns": t_ns, "rotor": rotor, "speed": speed, "voltage": 16.0})
+    if not backwards:  # copies right after their originals: each rotor stays in order
+        rows = np.insert(np.arange(n), [4, 41, 42, 78], [3, 40, 41, 77])
+        return frame.iloc[rows].reset_index(drop=True)
     return pd.concat([frame, frame.iloc[[3, 40, 41]]], ignore_index=True)  # exact duplicates
 
 
@@ -120,9 +128,10 @@ def _reference_clean(name: str, frame: pd.DataFrame) -> tuple[pd.DataFrame, tupl
     return frame, (backwards, int(np.count_nonzero(duplicated)), nan_rows, *gaps)
 
 
+@pytest.mark.parametrize("backwards", [True, False])
 @pytest.mark.parametrize("name", ["esc", "imu", "events"])
-def test_cleaning_columns_equals_the_dataframe_cleaning(name: str) -> None:
-    frame = _messy_esc(np.random.default_rng(3))
+def test_cleaning_columns_equals_the_dataframe_cleaning(name: str, backwards: bool) -> None:
+    frame = _messy_esc(np.random.default_rng(3), backwards)
     if name == "imu":
         frame = frame.drop(columns=["rotor"]).rename(columns={"speed": "gx"})
     if name == "events":
@@ -137,4 +146,5 @@ def test_cleaning_columns_equals_the_dataframe_cleaning(name: str) -> None:
     gaps = () if name in timeline.IRREGULAR_TABLES else (stats.gaps, stats.rate_drops)
     gaps += () if not gaps else (stats.rate_hz, stats.max_gap_s)
     assert (stats.backwards, stats.duplicates, stats.nan_samples, *gaps) == pytest.approx(counts)
-    assert stats.backwards and stats.duplicates and stats.nan_samples  # the case is messy
+    assert stats.duplicates and stats.nan_samples  # the case is messy
+    assert bool(stats.backwards) == backwards

@@ -101,7 +101,7 @@ class FixedLayout:
         return [buf[i : i + size] for i in range(0, len(buf), size)]
 
     @functools.cached_property
-    def _constant_bytes(self) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.uint8]]:
+    def constant_bytes(self) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.uint8]]:
         """Offsets of every constant byte in a payload, and the value each must hold."""
         if not self.constants:
             return np.zeros(0, np.intp), np.zeros(0, np.uint8)
@@ -115,7 +115,7 @@ class FixedLayout:
             raise NotFixedLayout(
                 f"{self.typename}: payloads of {rows.shape[-1]} bytes, layout has {self.size}"
             )
-        where, want = self._constant_bytes
+        where, want = self.constant_bytes
         # Every constant byte (header, string lengths and contents) in one gather and compare:
         # a few times faster than one comparison per span, and decoding runs once per chunk.
         same = rows[:, where] == want
