@@ -53,23 +53,28 @@ class Gather(StrEnum):
     FAILED = "failed"
 
 
-def _byte_runs(spans: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
-    """(payload offset, record offset, length) spans of fields merged where both are contiguous."""
-    runs: list[tuple[int, int, int]] = []
-    for src, dst, length in spans:
-        if runs and runs[-1][0] + runs[-1][2] == src and runs[-1][1] + runs[-1][2] == dst:
-            runs[-1] = (runs[-1][0], runs[-1][1], runs[-1][2] + length)
-        else:
-            runs.append((src, dst, length))
-    return runs
+@dataclass
+class _Field:
+    """One kept field of a fixed layout: where it sits in a payload, and its own column."""
+
+    name: str
+    offset: int  # in the payload
+    dtype: np.dtype[Any]  # the field's dtype (a subarray for fixed arrays, e.g. (6,) rpm)
+    store: npt.NDArray[np.void]  # (capacity,) items of the field's size: the column's bytes
+
+    def column(self, n: int) -> npt.NDArray[Any]:
+        """The first ``n`` values, typed (a view of ``store``, contiguous)."""
+        return self.store[:n].view(self.dtype.base).reshape((n, *self.dtype.shape))
 
 
 @dataclass
 class Bulk:
-    """One fixed-layout channel's decoded records, preallocated and filled chunk by chunk.
+    """One fixed-layout channel's decoded fields, preallocated and filled chunk by chunk.
 
     ``prefixes`` names the fields kept (None: all); ``capacity`` is the expected message count
-    (exact from the message indexes; the arrays grow if more arrive).
+    (exact from the message indexes; the arrays grow if more arrive). Each kept field is a
+    contiguous column of its own: the later stages (cleaning, Arrow, Parquet) read columns,
+    and a column strided through records would be copied by each of them.
     """
 
     prefixes: tuple[str, ...] | None
@@ -77,10 +82,7 @@ class Bulk:
     layout: FixedLayout | None = None
     log_ns: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     n: int = 0
-    _runs: list[tuple[int, int, int]] = field(default_factory=list)  # (payload, record, bytes)
-    _run_bytes: list[npt.NDArray[np.void]] = field(default_factory=list)  # each run's bytes
-    _run_dtypes: list[np.dtype[np.void]] = field(default_factory=list)  # each run's fields
-    _keep: list[str] = field(default_factory=list)  # the kept fields, in payload order
+    _fields: list[_Field] = field(default_factory=list)  # the kept fields, in payload order
 
     def add(
         self,
@@ -94,7 +96,7 @@ class Bulk:
 
         NotFixedLayout when they differ from the layout. The payloads are never copied whole:
         their constant bytes are checked in one gather of the few leading bytes that hold them,
-        and each kept run of fields is gathered into its own array.
+        and each kept field is gathered straight into its column (one copy of its bytes).
         """
         if self.layout is None:
             assert ch.fielddefs is not None
@@ -117,16 +119,15 @@ class Bulk:
         k, n = len(starts), self.n
         if n + k > len(self.log_ns):
             self._grow(max(n + k, 2 * len(self.log_ns)))
-        # The kept fields are the few contiguous byte runs they form in the payload (an
-        # Odometry's 15 fields are 3 runs): one gather per run and chunk group, no row copy.
-        # (np.take would first copy the whole window view into a contiguous array.)
-        for (src, _dst, length), out in zip(self._runs, self._run_bytes, strict=True):
-            out[n : n + k] = windows(buf, length)[starts + src]
+        # One whole-item gather per field and chunk group: ~10 ns a message for an 8-byte
+        # field. (np.take would first copy the whole window view into a contiguous array.)
+        for f in self._fields:
+            f.store[n : n + k] = windows(buf, f.dtype.itemsize)[starts + f.offset]
         self.log_ns[n : n + k] = log_ns
         self.n = n + k
 
     def _start(self, ch: Channel, payload: bytes, k: int) -> None:
-        """The layout (from the first payload), the kept fields' runs and their arrays."""
+        """The layout (from the first payload), the kept fields and their columns."""
         assert ch.fielddefs is not None
         self.layout = layout_from_payload(ch.fielddefs, ch.typename, payload)
         fields: dict[str, Any] = dict(self.layout.dtype.fields or {})
@@ -137,53 +138,35 @@ class Bulk:
         ]
         if not keep:
             keep = list(fields)
-        dtype = np.dtype([(name, fields[name][0]) for name in keep])  # packed, in order
-        packed: dict[str, Any] = dict(dtype.fields or {})
-        self._runs = _byte_runs(
-            [(fields[name][1], packed[name][1], fields[name][0].itemsize) for name in keep]
-        )
-        # Each run's fields, at their offsets within the run: a run's bytes view as records.
-        self._run_dtypes = []
-        for _src, dst, length in self._runs:
-            inside = [n for n in keep if dst <= packed[n][1] < dst + length]
-            self._run_dtypes.append(
-                np.dtype(
-                    {
-                        "names": inside,
-                        "formats": [packed[n][0] for n in inside],
-                        "offsets": [packed[n][1] - dst for n in inside],
-                        "itemsize": length,
-                    }
-                )
-            )
-        self._keep = keep
         capacity = max(self.capacity, k)
-        self._run_bytes = [np.empty(capacity, np.dtype((np.void, n))) for _, _, n in self._runs]
+        self._fields = [
+            _Field(name, fields[name][1], fields[name][0], _store(capacity, fields[name][0]))
+            for name in keep
+        ]
         self.log_ns = np.empty(capacity, dtype=np.int64)
 
     def _grow(self, size: int) -> None:
-        """More rows than the indexes announced: every array to ``size`` rows."""
+        """More rows than the indexes announced: every column to ``size`` rows."""
         n = self.n
-        grown = []
-        for old in self._run_bytes:
-            new = np.empty(size, old.dtype)
-            new[:n] = old[:n]
-            grown.append(new)
-        self._run_bytes = grown
+        for f in self._fields:
+            grown = _store(size, f.dtype)
+            grown[:n] = f.store[:n]
+            f.store = grown
         self.log_ns = np.concatenate([self.log_ns[:n], np.empty(size - n, np.int64)])
 
     def columns(self) -> dict[str, npt.NDArray[Any]]:
         """Field columns of the records gathered so far (views), constant strings included."""
         assert self.layout is not None
-        views: dict[str, npt.NDArray[Any]] = {}
-        for run, dtype in zip(self._run_bytes, self._run_dtypes, strict=True):
-            records = run[: self.n].view(dtype).reshape(self.n)
-            views.update({name: records[name] for name in dtype.names or ()})
-        out = {name: views[name] for name in self._keep}  # in payload order
+        out = {f.name: f.column(self.n) for f in self._fields}
         for path, value in self.layout.strings:
             if self.prefixes is None or uses_field(self.prefixes, path):  # not frame ids
                 out[path] = np.full(self.n, value, dtype=object)
         return out
+
+
+def _store(rows: int, dtype: np.dtype[Any]) -> npt.NDArray[np.void]:
+    """Room for ``rows`` values of ``dtype``, as items of its size (what a gather writes)."""
+    return np.empty(rows, np.dtype((np.void, dtype.itemsize)))
 
 
 @dataclass

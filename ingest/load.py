@@ -562,12 +562,20 @@ def identify_run(
 def _clean_each(
     tables: Mapping[str, Columns | pd.DataFrame], source: str = ""
 ) -> dict[str, tuple[Columns, Provenance]]:
-    """Clean every table, each with its own provenance so dropped tables leave no counts."""
-    out = {}
-    for name, frame in tables.items():
+    """Clean every table, each with its own provenance so dropped tables leave no counts.
+
+    Two threads, largest tables first: cleaning is numpy sorts, diffs and reductions, which
+    release the GIL, and the tables are independent (each result is the same as alone).
+    """
+
+    def clean(name: str) -> tuple[Columns, Provenance]:
         scratch = Provenance()
-        out[name] = (clean_columns_stats(name, as_columns(frame), scratch, source)[0], scratch)
-    return out
+        return clean_columns_stats(name, as_columns(tables[name]), scratch, source)[0], scratch
+
+    by_size = sorted(tables, key=lambda name: -len(tables[name]))
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="clean") as pool:
+        done = dict(zip(by_size, pool.map(clean, by_size), strict=True))
+    return {name: done[name] for name in tables}  # in the reader's order
 
 
 def _absorb(target: Provenance, part: Provenance) -> None:

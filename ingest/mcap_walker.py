@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import struct
+import threading
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -61,7 +62,8 @@ _MESSAGE_HEAD = 31  # opcode, length, channel, sequence, log time, publish time
 # Indexed chunks are inflated and handed over in groups of about this many bytes (a bound on
 # the memory a group holds: each chunk's inflated size is itself capped by ``inflate``).
 _GROUP_BYTES = 16 << 20
-_READ_AHEAD = 2  # chunks inflated ahead of the one being gathered (``_inflated_plan``)
+_READ_AHEAD = 2  # chunks at least inflated ahead of the one gathered (``_inflated_plan``)
+_INFLATERS = 2  # threads inflating them
 
 
 def group_bytes_limit(file_size: int) -> int:
@@ -137,6 +139,7 @@ class McapWalker:
         self.plan: list[ChunkPlan] = []
         self.quiet = False  # a second pass over chunks already reported on
         self._group_buffer = bytearray()  # inflated chunks of one group (``_gather_group``)
+        self._file_lock = threading.Lock()  # the inflating threads read the file too
 
     def read_at(self, offset: int, length: int) -> bytes:
         """``length`` bytes at ``offset`` (fewer at the end of the file)."""
@@ -144,8 +147,9 @@ class McapWalker:
         length = min(length, self.size - offset)
         if offset < 0 or length <= 0:
             return b""
-        self.fh.seek(offset)
-        return self.fh.read(length)
+        with self._file_lock:  # seek and read as one step
+            self.fh.seek(offset)
+            return self.fh.read(length)
 
     def open(self) -> list[Channel]:
         """Every declared channel; message counts from the indexes, or messages already read."""
@@ -348,8 +352,9 @@ class McapWalker:
     def _inflated_plan(self) -> Iterator[tuple[ChunkPlan, bytes | Exception]]:
         """The plan's chunks, read and inflated (or the damage found), in file order.
 
-        A second thread reads and inflates up to ``_READ_AHEAD`` chunks ahead of the gathering:
-        zstd, the CRC and the file read release the GIL, so on two cores they cost no wall time.
+        ``_INFLATERS`` threads read and inflate up to a group's bytes (at least ``_READ_AHEAD``
+        chunks) ahead of the gathering: zstd, the CRC and the file read release the GIL, so
+        they run beside it.
         Chunks holding only skipped channels are not read.
         """
         todo = [
@@ -361,12 +366,18 @@ class McapWalker:
                 if c in self.out
             )
         ]
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-inflate") as pool:
+        # About one group ahead: the next group inflates while this one is gathered. The sizes
+        # are the index's, untrusted: they only pace the threads (inflation has its own limits).
+        budget = max(group_bytes_limit(self.size), 1)
+        with ThreadPoolExecutor(max_workers=_INFLATERS, thread_name_prefix="mcap-inflate") as pool:
             ahead: deque[tuple[ChunkPlan, Future[bytes | Exception]]] = deque()
+            pending = 0
             for plan in todo:
                 ahead.append((plan, pool.submit(self._read_chunk, plan.index)))
-                if len(ahead) > _READ_AHEAD:
+                pending += plan.index.uncompressed_size
+                while len(ahead) > _READ_AHEAD and pending > budget:
                     first, future = ahead.popleft()
+                    pending -= first.index.uncompressed_size
                     yield first, future.result()
             while ahead:
                 first, future = ahead.popleft()

@@ -136,6 +136,8 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
 
     User errors come back as a one-line ``RunResult.error``; with ``catch=False`` they propagate.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     from fahex_analysis.ingest.errtext import lost_data_note
     from fahex_analysis.ingest.load import load_flightlog, save_flightlog
     from fahex_analysis.ingest.topics import load_topic_map
@@ -169,7 +171,11 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
             job.out.mkdir(parents=True, exist_ok=True)
             pid = job.owner_pid or os.getpid()
             staged = Path(tempfile.mkdtemp(prefix=f".{stem}.tmp-{pid}-", dir=job.out))
-            save_flightlog(flightlog, staged)
+            # The summary only reads the tables: it is made while pyarrow writes them.
+            with ThreadPoolExecutor(max_workers=1, thread_name_prefix="summary") as pool:
+                summary = pool.submit(summarize, flightlog, stem)
+                save_flightlog(flightlog, staged)
+                text = summary.result()
     except FahexError as exc:
         if not catch:
             raise
@@ -178,7 +184,7 @@ def ingest_run(job: RunJob, *, catch: bool = True) -> RunResult:
         if not any(text.startswith(str(p)) for p in job.paths):
             text = f"{job.paths[0]}: {text}"
         return RunResult(job.stem, None, text)
-    return RunResult(job.stem, summarize(flightlog, stem), None, target, staged, job.paths)
+    return RunResult(job.stem, text, None, target, staged, job.paths)
 
 
 def nothing_built(counts: dict[str, int]) -> str:
