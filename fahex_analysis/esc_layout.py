@@ -5,6 +5,10 @@ The ``esc`` table (``flightlog.TABLE_COLUMNS``) is *long*: one row per (stamp, r
 (T, 6) logs, the EscTelemetry/EscStatus messages, replay's measured rotor speeds, the figures.
 Every change of layout goes through :func:`esc_long` (wide → long) or :func:`esc_wide`
 (long → wide); nothing else reshapes, tiles or pivots ESC data (docs/control.md#esc-layout).
+A reader whose messages carry another set of ESCs (MAVLink's ESC_TELEMETRY_1_TO_4 and _5_TO_8,
+a ULog's ``esc[0..7]`` up to ``esc_count``) names the rotors and the cells that are samples to
+:func:`esc_long`, and puts the long rows of several message kinds in the table's row order with
+:func:`esc_sorted` (a row operation, not a change of layout).
 
 The gap rule of :func:`esc_wide`: one row exactly at each distinct finite stamp that has a row
 of a rotor 1..6, sorted; a rotor without a row at that stamp is NaN (so is a NaN sample); on a
@@ -15,7 +19,7 @@ each rotor's latest sample (:func:`hold_per_rotor`); the figures draw gaps as ga
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -26,28 +30,64 @@ FloatArray = npt.NDArray[np.float64]
 
 
 def esc_long(
-    t: npt.ArrayLike, blocks: Mapping[str, npt.ArrayLike]
+    t: npt.ArrayLike,
+    blocks: Mapping[str, npt.ArrayLike],
+    *,
+    rotors: Sequence[int] | None = None,
+    present: npt.ArrayLike | None = None,
 ) -> dict[str, npt.NDArray[np.generic]]:
     """Long-form esc columns ``t``, ``rotor``, then ``blocks``' names, from per-stamp blocks.
 
-    ``t`` (T,) stamps (any unit and dtype, kept); each block (T, 6), rotor r in column r − 1
-    (dtype kept). Rows come stamp by stamp, rotors 1..6 within a stamp: (6T,) columns.
+    ``t`` (T,) stamps (any unit and dtype, kept); each block (T, k), the rotor ``rotors[j]`` in
+    column j (dtype kept). ``rotors`` defaults to 1..6; a message of four ESCs names its four.
+    ``present`` (T, k) bool, default all: the cells that are samples — a rotor a message does not
+    report (beyond its ESC count) gets no row, as the long form has no row for a missing sample.
+    Rows come stamp by stamp, within a stamp in the order of ``rotors``: (T·k,) columns, fewer
+    without the cells ``present`` leaves out.
     """
     stamps = np.asarray(t)
     if stamps.ndim != 1:
         raise ValueError(f"esc stamps must be 1-D, got shape {stamps.shape}")
+    numbers = np.arange(1, N_ESC_ROTORS + 1) if rotors is None else np.asarray(rotors)
+    numbers = numbers.astype(np.int64)
+    shape = (len(stamps), len(numbers))
+    keep: npt.NDArray[np.bool_] | None = None
+    if present is not None:
+        keep = np.broadcast_to(np.asarray(present, dtype=np.bool_), shape).reshape(-1)
     out: dict[str, npt.NDArray[np.generic]] = {
-        "t": np.repeat(stamps, N_ESC_ROTORS),
-        "rotor": np.tile(np.arange(1, N_ESC_ROTORS + 1, dtype=np.int64), len(stamps)),
+        "t": np.repeat(stamps, len(numbers)),
+        "rotor": np.tile(numbers, len(stamps)),
     }
     for name, block in blocks.items():
         values = np.asarray(block)
-        if values.shape != (len(stamps), N_ESC_ROTORS):
-            raise ValueError(
-                f"esc block {name!r} must be ({len(stamps)}, {N_ESC_ROTORS}), got {values.shape}"
-            )
+        if values.shape != shape:
+            raise ValueError(f"esc block {name!r} must be {shape}, got {values.shape}")
         out[name] = values.reshape(-1)
+    if keep is not None and not keep.all():
+        out = {name: column[keep] for name, column in out.items()}
     return out
+
+
+def esc_sorted(*parts: Mapping[str, npt.ArrayLike]) -> dict[str, npt.NDArray[np.generic]]:
+    """The long esc columns of ``parts`` (the same names in each) as one table in row order.
+
+    The order of the long table: by stamp ``t``, then rotor; rows of an equal (stamp, rotor)
+    keep their order (the parts in turn, rows within one), so that :func:`esc_wide`'s "last
+    row wins" picks the sample that came last. What each part holds is not changed.
+    """
+    if not parts:
+        raise ValueError("esc_sorted needs at least one part")
+    names = list(parts[0])
+    if "t" not in names or "rotor" not in names:
+        raise ValueError(f"esc columns need 't' and 'rotor', got {', '.join(names)}")
+    for part in parts[1:]:
+        if list(part) != names:
+            raise ValueError(f"esc parts disagree on their columns: {list(part)} vs {names}")
+    joined = {name: np.concatenate([np.asarray(p[name]) for p in parts]) for name in names}
+    # Two stable sorts: by rotor, then by stamp (a stable lexicographic order).
+    order = np.argsort(joined["rotor"], kind="stable")
+    order = order[np.argsort(joined["t"][order], kind="stable")]
+    return {name: column[order] for name, column in joined.items()}
 
 
 def esc_wide(

@@ -371,6 +371,36 @@ def table_frame(name: str, data: Mapping[str, object]) -> pd.DataFrame:
     return frame
 
 
+READER_TIME = "t_ns"  # a reader's time column: int64 ns on the log's own clock, before the origin
+
+
+def reader_frame(name: str, data: Mapping[str, npt.ArrayLike]) -> pd.DataFrame:
+    """Table ``name`` as a log reader returns it, from ``data`` (column → array).
+
+    ``READER_TIME`` (int64 ns on the log's clock; the front end picks the clock origin and
+    makes ``t``) in place of ``t``, then the other declared columns in order, each in its
+    declared dtype (a column already in it is not changed). A missing or undeclared column
+    raises ``TableSchemaError``. What the pymavlink and pyulog readers build ``esc`` with.
+    """
+    import numpy as np
+    import pandas as pd
+
+    spec = table_spec(name)
+    declared = [READER_TIME, *spec.names[1:]]
+    problems = [f"undeclared column {c}" for c in data if c not in declared]
+    problems += [f"missing column {c}" for c in declared if c not in data]
+    if problems:
+        raise TableSchemaError(name, problems)
+    columns: dict[str, object] = {READER_TIME: np.asarray(data[READER_TIME], dtype=np.int64)}
+    for col in spec.columns[1:]:
+        values = data[col.name]
+        if col.dtype is Dtype.STRING:
+            columns[col.name] = pd.Series(np.asarray(values, dtype=object), dtype="str")
+        else:
+            columns[col.name] = np.asarray(values, dtype=col.dtype.value)
+    return pd.DataFrame(columns, columns=declared)
+
+
 def _pandas_dtype(dtype: Dtype) -> str:
     # pandas' own string dtype ("str": what reading a saved string column gives back).
     return "str" if dtype is Dtype.STRING else str(dtype)

@@ -33,14 +33,16 @@ from __future__ import annotations
 
 import os
 from collections import Counter, defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
 from fahex_analysis.errors import LogFormatError
+from fahex_analysis.esc_layout import esc_long, esc_sorted
 from fahex_analysis.flightlog import Provenance
 from fahex_analysis.frames import (
     enu_from_ned,
@@ -54,6 +56,7 @@ from fahex_analysis.ingest.timeline import (
     checked_quaternions,
     drop_unstamped,
 )
+from fahex_analysis.schema import READER_TIME, reader_frame
 from fahex_analysis.units import rpm_to_rad_s
 
 # Unit conversions of SCALED_IMU/RAW_IMU (ArduPilot's send_raw_imu uses the same scaling).
@@ -65,6 +68,11 @@ _IMU_PRIORITY = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU", "SCALED_IMU2", "SCALED_
 _POSE_PRIORITY = ("ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE")
 _ATT_PRIORITY = ("ATTITUDE_QUATERNION", "ATTITUDE")
 _ESC_TYPES = ("ESC_TELEMETRY_1_TO_4", "ESC_TELEMETRY_5_TO_8")
+# An ESC_TELEMETRY_* message as _tlog_row keeps it: recorder ns, then rpm, voltage [cV],
+# current [cA], temperature [°C] and count, four slots each.
+EscTelemetryRow = tuple[
+    int, tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple[int, ...]
+]
 _GCS_SYSTEM = 255  # ground-station traffic recorded in the same tlog
 _NS_PER_US, _NS_PER_MS = 1000, 1_000_000
 
@@ -182,20 +190,55 @@ def _state_table(
     return frame
 
 
-def _esc_table(rows: Sequence[tuple[int, int, float, float, float, float]]) -> pd.DataFrame:
-    """Long-form ESC table from (t_ns, rotor, rpm, voltage V, current A, temperature °C) rows."""
-    arr = np.array(rows, dtype=np.float64).reshape(-1, 6)
-    frame = pd.DataFrame(
+def _esc_table(*parts: Mapping[str, npt.NDArray[np.generic]]) -> pd.DataFrame:
+    """The esc table from long rows (``t`` int64 ns, rotor, speed rad/s, voltage V, current A,
+    temperature °C), in the table's row order (``esc_layout.esc_sorted``), as declared."""
+    rows = esc_sorted(*parts)
+    return reader_frame("esc", {READER_TIME: rows.pop("t"), **rows})
+
+
+def _tlog_esc(
+    entries: Sequence[EscTelemetryRow], t_ns: npt.NDArray[np.int64], first: int
+) -> dict[str, npt.NDArray[np.generic]]:
+    """Long esc rows of one ESC_TELEMETRY kind (rotors ``first`` … ``first`` + 3).
+
+    Rotors 1-4 are always there once the message is; 5-8 only when an ESC reports (a count or
+    any value non-zero in some message): the other slots of the message are padding.
+    """
+    # (messages, field, slot): rpm, voltage cV, current cA, temperature °C, count.
+    values = np.array([e[1:] for e in entries], dtype=np.float64).reshape(len(entries), 5, 4)
+    rpm, centivolt, centiamp, temperature, count = (values[:, k] for k in range(5))
+    reports = np.any((count != 0) | (rpm != 0) | (centivolt != 0) | (centiamp != 0), axis=0)
+    present = np.ones(4, dtype=bool) if first == 1 else reports
+    return esc_long(
+        t_ns,
         {
-            "t_ns": np.array([r[0] for r in rows], dtype=np.int64),
-            "rotor": arr[:, 1].astype(np.int64),
-            "speed": rpm_to_rad_s(arr[:, 2]),
-            "voltage": arr[:, 3],
-            "current": arr[:, 4],
-            "temperature": arr[:, 5],
-        }
+            "speed": rpm_to_rad_s(rpm),
+            "voltage": centivolt / 100.0,
+            "current": centiamp / 100.0,
+            "temperature": temperature,
+        },
+        rotors=range(first, first + 4),
+        present=present[None, :],
     )
-    return frame.sort_values(["t_ns", "rotor"], kind="mergesort").reset_index(drop=True)
+
+
+def _dataflash_esc(
+    rows: Sequence[tuple[int, int, float, float, float, float]],
+) -> dict[str, npt.NDArray[np.generic]]:
+    """Long esc rows of DataFlash ``ESC`` messages: (t_ns, rotor, rpm, V, A, °C) each.
+
+    One message is one rotor's sample, already the long layout: columns, no change of layout.
+    """
+    values = np.array([r[2:] for r in rows], dtype=np.float64).reshape(len(rows), 4)
+    return {
+        "t": np.array([r[0] for r in rows], dtype=np.int64),
+        "rotor": np.array([r[1] for r in rows], dtype=np.int64),
+        "speed": rpm_to_rad_s(values[:, 0]),
+        "voltage": values[:, 1],
+        "current": values[:, 2],
+        "temperature": values[:, 3],
+    }
 
 
 def _rc_table(t_ns: np.ndarray, pwm: np.ndarray) -> pd.DataFrame:
@@ -420,7 +463,7 @@ def _tlog_tables(
         tables["state"] = _state_table(t, q, w, position)
         provenance.metadata[f"{path.name}.state_source"] = att_kind
 
-    esc_rows: list[tuple[int, int, float, float, float, float]] = []
+    esc_parts: list[dict[str, npt.NDArray[np.generic]]] = []
     for kind, first in zip(_ESC_TYPES, (1, 5), strict=True):
         entries = rows.get(kind, [])
         if not entries:
@@ -428,25 +471,11 @@ def _tlog_tables(
         recv = np.array([e[0] for e in entries], dtype=np.int64)
         t = _fill_from_log_time(recv, pairs[:, 0], pairs[:, 1]) if len(pairs) else recv
         provenance.count("esc.stamp_from_log_time", len(entries))
-        active = [
-            k for k in range(4) if any(e[5][k] or e[1][k] or e[2][k] or e[3][k] for e in entries)
-        ]
-        # Rotors 1-4 are always there once the message is; 5-8 only when an ESC reports.
-        keep = range(4) if first == 1 else active
-        for e, tk in zip(entries, t, strict=True):
-            for k in keep:
-                esc_rows.append(
-                    (
-                        int(tk),
-                        first + k,
-                        float(e[1][k]),
-                        e[2][k] / 100.0,
-                        e[3][k] / 100.0,
-                        float(e[4][k]),
-                    )
-                )
-    if esc_rows:
-        tables["esc"] = _esc_table(esc_rows)
+        part = _tlog_esc(entries, t, first)
+        if len(part["t"]):  # a _5_TO_8 kind of padding only holds no ESC
+            esc_parts.append(part)
+    if esc_parts:
+        tables["esc"] = _esc_table(*esc_parts)
 
     if rows.get("SERVO_OUTPUT_RAW"):
         ints = np.array([r[:2] for r in rows["SERVO_OUTPUT_RAW"]], dtype=np.int64)
@@ -579,7 +608,7 @@ def _dataflash_tables(
             f"{path.name}: {bad_instance} ESC messages without a valid instance skipped"
         )
     if esc_rows:
-        tables["esc"] = _esc_table(esc_rows)
+        tables["esc"] = _esc_table(_dataflash_esc(esc_rows))
 
     rcou = rows.get("RCOU", [])
     if rcou:

@@ -18,13 +18,15 @@ LogFormatError naming the file.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
 from fahex_analysis.errors import LogFormatError
+from fahex_analysis.esc_layout import esc_long, esc_sorted
 from fahex_analysis.flightlog import Provenance
 from fahex_analysis.frames import enu_from_ned, flu_from_frd, q_enu_flu_from_ned_frd
 from fahex_analysis.ingest.timeline import (
@@ -33,6 +35,7 @@ from fahex_analysis.ingest.timeline import (
     drop_unstamped,
     stamps_ns,
 )
+from fahex_analysis.schema import READER_TIME, reader_frame
 from fahex_analysis.units import rpm_to_rad_s
 
 TOPICS = (
@@ -163,37 +166,41 @@ def _as_of(t_ns: np.ndarray, source_t_ns: np.ndarray, values: np.ndarray) -> np.
     return joined[cols].to_numpy(np.float64)
 
 
-def _esc(data: dict[str, np.ndarray]) -> pd.DataFrame:
+def _esc(data: Mapping[str, npt.NDArray[np.generic]]) -> pd.DataFrame | None:
+    """The esc table of ``esc_status``: ``esc[i]`` is rotor i + 1, a sample where i < esc_count.
+
+    None when the topic reports no ESC. The (messages, ESCs) blocks become long rows through
+    ``esc_layout.esc_long`` (the one wide → long function), columns as ``schema`` declares them.
+    """
     t_ns = stamps_ns(data["timestamp"], 1000)
     count = np.asarray(data.get("esc_count", np.zeros(len(t_ns))), dtype=np.int64)
     n_max = int(count.max()) if len(count) else 0
-    parts = []
-    for i in range(n_max):
-        rpm = data.get(f"esc[{i}].esc_rpm")
-        if rpm is None:
-            break
-        present = count > i
-        parts.append(
-            pd.DataFrame(
-                {
-                    "t_ns": t_ns[present],
-                    "rotor": np.full(int(present.sum()), i + 1, dtype=np.int64),
-                    "speed": rpm_to_rad_s(np.asarray(rpm)[present]),
-                    "voltage": np.asarray(data[f"esc[{i}].esc_voltage"], np.float64)[present],
-                    "current": np.asarray(data[f"esc[{i}].esc_current"], np.float64)[present],
-                    "temperature": np.asarray(data[f"esc[{i}].esc_temperature"], np.float64)[
-                        present
-                    ],
-                }
-            )
+    n = 0  # ESC slots the log holds, up to the largest count (esc[0..7] in PX4's message)
+    while n < n_max and f"esc[{n}].esc_rpm" in data:
+        n += 1
+    if n == 0:
+        return None
+
+    def block(field: str) -> npt.NDArray[np.float64]:
+        # A field missing from a damaged format section is NaN for every sample, not a crash.
+        missing = np.full(len(t_ns), np.nan)
+        return np.column_stack(
+            [np.asarray(data.get(f"esc[{i}].{field}", missing), np.float64) for i in range(n)]
         )
-    if not parts:
-        return pd.DataFrame(columns=["t_ns", "rotor", "speed", "voltage", "current", "temperature"])
-    return (
-        pd.concat(parts, ignore_index=True)
-        .sort_values(["t_ns", "rotor"], kind="mergesort")
-        .reset_index(drop=True)
+
+    long = esc_long(
+        t_ns,
+        {
+            "speed": rpm_to_rad_s(block("esc_rpm")),
+            "voltage": block("esc_voltage"),
+            "current": block("esc_current"),
+            "temperature": block("esc_temperature"),
+        },
+        rotors=range(1, n + 1),
+        present=count[:, None] > np.arange(n)[None, :],
     )
+    rows = esc_sorted(long)
+    return reader_frame("esc", {READER_TIME: rows.pop("t"), **rows})
 
 
 def read_ulog(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame]:
@@ -205,7 +212,7 @@ def read_ulog(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame]:
         ulog = ULog(str(path), list(TOPICS))
     except Exception as exc:  # pyulog raises bare Exception/struct.error on corrupt files
         raise LogFormatError(path, f"not a readable ULog ({type(exc).__name__}: {exc})") from exc
-    topics: dict[str, dict[str, Any]] = {}
+    topics: dict[str, dict[str, npt.NDArray[np.generic]]] = {}
     for d in ulog.data_list:
         key = d.name if d.multi_id == 0 else f"{d.name}.{d.multi_id}"
         provenance.message_counts[key] = provenance.message_counts.get(key, 0) + len(
@@ -277,6 +284,6 @@ def read_ulog(path: Path, provenance: Provenance) -> dict[str, pd.DataFrame]:
 
     if "esc_status" in topics:
         esc = _esc(topics["esc_status"])
-        if len(esc):
+        if esc is not None and len(esc):
             tables["esc"] = esc
     return {name: drop_unstamped(name, f, provenance, path.name) for name, f in tables.items()}

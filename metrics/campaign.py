@@ -32,7 +32,7 @@ import itertools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TypedDict
 
 import numpy as np
 import numpy.typing as npt
@@ -114,7 +114,82 @@ def _json_float(x: float) -> float | None:
     return None if math.isnan(x) else x
 
 
-def _window_record(w: Window) -> dict[str, Any]:
+class WindowRecord(TypedDict):
+    """One window as metrics.json stores it (``runs``: evaluation, steps, loads, gusts)."""
+
+    kind: str  # windows.WindowKind value
+    axis: str | None  # windows.Axis value, step windows only
+    t_start: float
+    t_end: float
+    source: str
+
+
+class WindowRow(WindowRecord):
+    """One row of ``windows_to_pandas``: the window and the run it belongs to."""
+
+    experiment: str
+    controller: str
+    condition: str
+    run: int
+
+
+class RunRecord(TypedDict):
+    """One run of a case in metrics.json: identity, windows, counts and rise time."""
+
+    run: int
+    stem: str
+    reference: str  # the run's ReferenceSource value: controller (reference model) or setpoint
+    window: WindowRecord
+    n_samples: int
+    n_nan: int
+    n_roll_steps: int
+    n_roll_reached: int
+    rise_roll: float | None
+    steps: list[WindowRecord]
+    loads: list[WindowRecord]
+    gusts: list[WindowRecord]
+
+
+class CampaignRunRecord(RunRecord):
+    """A run of ``run_records`` (metrics.json ``runs``): the record with its case."""
+
+    experiment: str
+    controller: str
+    condition: str
+
+
+class StatisticRecord(TypedDict):
+    """One statistic of one metric of a case (``to_json_dict``); NaN stored as None."""
+
+    value: float | None
+    unit: str
+    n_runs: int
+    n_samples: int
+
+
+class CaseRecord(TypedDict):
+    """One case of ``to_json_dict``: its runs and metric → statistic → record."""
+
+    experiment: str
+    controller: str
+    condition: str
+    n_runs: int
+    runs: list[RunRecord]
+    metrics: dict[str, dict[str, StatisticRecord]]
+
+
+class MetricsJson(TypedDict):
+    """The body ``to_json_dict`` gives (plain JSON types only)."""
+
+    definitions: dict[str, str]
+    units: dict[str, str]
+    n_runs: int
+    cases: list[CaseRecord]
+    comparisons: list[dict[str, object]]  # compare.COMPARE_COLUMNS → str, int, float or None
+    comparison_method: dict[str, str | float]
+
+
+def _window_record(w: Window) -> WindowRecord:
     return {
         "kind": w.kind.value,
         "axis": None if w.axis is None else w.axis.value,
@@ -220,7 +295,7 @@ class CampaignMetrics:
 
     def windows_to_pandas(self) -> pd.DataFrame:
         """Every run's windows (evaluation, steps, loads, gusts): columns ``WINDOW_COLUMNS``."""
-        rows: list[dict[str, Any]] = []
+        rows: list[WindowRow] = []
         for r in self.runs:
             for w in (r.window, *r.steps, *r.loads, *r.gusts):
                 rows.append(
@@ -235,7 +310,7 @@ class CampaignMetrics:
         frame = pd.DataFrame(rows, columns=WINDOW_COLUMNS)
         return frame.astype({"run": "int64", "t_start": "float64", "t_end": "float64"})
 
-    def run_records(self) -> list[dict[str, Any]]:
+    def run_records(self) -> list[CampaignRunRecord]:
         """Per run, in case then run order: identity, windows, counts, rise time (JSON-ready)."""
         return [
             {"experiment": r.run.experiment, "controller": r.run.controller,
@@ -251,12 +326,12 @@ class CampaignMetrics:
 
     def to_json_dict(
         self, *, confidence: float = 0.95, n_boot: int = 10_000, seed: int = 0
-    ) -> dict[str, Any]:
+    ) -> MetricsJson:
         """The ``metrics.json`` body: definitions, units, cases (runs, windows, statistics), and
         comparisons; plain JSON types only (NaN → None)."""
-        cases: list[dict[str, Any]] = []
+        cases: list[CaseRecord] = []
         for case in self.cases:
-            metrics: dict[str, dict[str, Any]] = {}
+            metrics: dict[str, dict[str, StatisticRecord]] = {}
             for metric, statistic, value, unit, n_runs, n_samples in self._case_rows(case):
                 metrics.setdefault(metric, {})[statistic] = {
                     "value": _json_float(value),
@@ -294,8 +369,8 @@ class CampaignMetrics:
         }
 
 
-def _records(frame: pd.DataFrame) -> list[dict[str, Any]]:
-    out: list[dict[str, Any]] = []
+def _records(frame: pd.DataFrame) -> list[dict[str, object]]:
+    out: list[dict[str, object]] = []
     for rec in frame.to_dict(orient="records"):
         out.append({str(k): _plain(v) for k, v in rec.items()})
     return out
@@ -309,7 +384,7 @@ def _plain(v: object) -> object:
     return v
 
 
-def _run_record(r: RunMetrics) -> dict[str, Any]:
+def _run_record(r: RunMetrics) -> RunRecord:
     rise = r.rise_roll
     return {
         "run": r.run.run,

@@ -20,7 +20,7 @@ tick-to-tick change (robust std). A divergence no hypothesis explains to at leas
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +49,30 @@ class Divergence:
     explained: dict[str, float]  # group → share of the residual its best fit explains
 
 
+class DivergenceSummary(TypedDict):
+    """``Divergence`` as JSON (summary.json, metrics.json ``replay``)."""
+
+    tick: int
+    t: float
+    rotor: int
+    abs_dw_rad_s: float
+    input_group: InputGroup | None
+    change: Literal["impulse", "step"] | None
+    explained: dict[str, float]
+
+
+class ResidualSummary(TypedDict):
+    """``ResidualReport`` as JSON: what fahex-replay and the report store of a replay."""
+
+    controller: str
+    n_ticks: int
+    rmse_rad_s: list[float]
+    max_rad_s: list[float]
+    threshold_rad_s: float
+    n_over_threshold: int
+    first_divergence: DivergenceSummary | None
+
+
 @dataclass(frozen=True)
 class ResidualReport:
     """Replay vs log for one controller: per-rotor statistics [rad/s] and the first divergence."""
@@ -61,7 +85,7 @@ class ResidualReport:
     n_over_threshold: int  # ticks where any rotor exceeds the threshold
     divergence: Divergence | None
 
-    def summary(self) -> dict[str, object]:
+    def summary(self) -> ResidualSummary:
         """A JSON-ready dict."""
         div = self.divergence
         return {

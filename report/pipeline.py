@@ -26,11 +26,11 @@ from __future__ import annotations
 
 import pickle
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Hashable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypedDict
 
 import pandas as pd
 
@@ -42,6 +42,7 @@ from fahex_analysis.identity import run_id_from_name
 from fahex_analysis.ingest.load import group_by_run, load_flightlog
 from fahex_analysis.ingest.topics import TopicMap
 from fahex_analysis.metrics import CampaignMetrics, RunMetrics, error_signals, run_metrics
+from fahex_analysis.metrics.campaign import CampaignRunRecord
 from fahex_analysis.metrics.compare import COMPARE_COLUMNS
 from fahex_analysis.metrics.signals import ErrorSignals, log_label
 from fahex_analysis.metrics.windows import Window as MetricWindow
@@ -53,6 +54,7 @@ from fahex_analysis.replay import (
     residual_report,
 )
 from fahex_analysis.replay.inputs import REPLAY_TABLES
+from fahex_analysis.replay.residuals import ResidualSummary
 from fahex_analysis.report.definitions import REPRESENTATIVE_RUN_RULE
 from fahex_analysis.report.figures import (
     Case,
@@ -188,7 +190,7 @@ class LogAnalysis:
     log_hashes: dict[str, str]  # file name → sha256
     warnings: tuple[str, ...]
     paths: tuple[Path, ...] = ()
-    residual: dict[str, object] | None = None  # replay of the flown controller vs the log
+    residual: ResidualSummary | None = None  # replay of the flown controller vs the log
     detected: tuple[Window, ...] = ()  # windows found by replay, not events
     timings: dict[str, float] = field(default_factory=dict)  # stage → wall seconds
     skipped: tuple[SkippedOutput, ...] = ()  # outputs this run's log cannot give
@@ -257,7 +259,7 @@ def analyse_flightlog(
             "manifest"
         )
     run = log.run
-    residual: dict[str, object] | None = None
+    residual: ResidualSummary | None = None
     detected: list[Window] = []
     loads = gusts = None
     detect = (run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off"))) or (
@@ -667,7 +669,7 @@ def build_report(
 _STORED_ELSEWHERE = frozenset({"unit", "geo", "indi", "n_geo", "n_indi", "confidence"})
 COMPARISON_KEYS = tuple(c for c in COMPARE_COLUMNS if c not in _STORED_ELSEWHERE)
 
-COMPARISON_METHOD = {
+COMPARISON_METHOD: dict[str, str | float] = {
     "difference": "indi - geo of run-level values",
     "confidence": 0.95,
     "welch": "scipy.stats.ttest_ind(equal_var=False) confidence interval",
@@ -676,13 +678,31 @@ COMPARISON_METHOD = {
 }
 
 
+class ReplayEntry(TypedDict):
+    """metrics.json ``replay`` of one run: the flown controller's residual, detected windows."""
+
+    residual: ResidualSummary | None
+    detected_windows: list[Window]  # figures.Window records, written as [label, t0, t1]
+
+
+class MetricsJsonSections(TypedDict):
+    """The pipeline's sections of metrics.json (``metrics_json_sections``)."""
+
+    runs: list[CampaignRunRecord]
+    drawn_runs: dict[str, str]  # "experiment/controller/condition" → the drawn run's stem
+    comparisons: list[dict[Hashable, object]]  # COMPARISON_KEYS → str, int, float or None
+    comparison_method: dict[str, str | float]
+    replay: dict[str, ReplayEntry]  # run stem → entry
+    skipped_outputs: list[dict[str, str]]  # SkippedOutput.record()
+
+
 def metrics_json_sections(
     campaign: CampaignMetrics,
     comparisons: pd.DataFrame,
     runs: Sequence[LogAnalysis],
     skipped: Sequence[SkippedOutput],
     representatives: dict[Case, LogAnalysis],
-) -> dict[str, Any]:
+) -> MetricsJsonSections:
     """The pipeline's sections of metrics.json (docs/report.md#metrics-json), each once.
 
     Beside the standard keys (``metrics``: every statistic; ``definitions``; ``windows``: the
@@ -707,7 +727,7 @@ def metrics_json_sections(
     }
 
 
-def _replay_cases(representatives: dict[Case, Any]) -> set[Case]:
+def _replay_cases(representatives: dict[Case, LogAnalysis]) -> set[Case]:
     """The cases whose drawn run feeds a replay figure: the first (sorted) and one of exp2."""
     cases = sorted(c for c, rep in representatives.items() if rep.paths)
     if not cases:
@@ -720,7 +740,7 @@ def _replay_cases(representatives: dict[Case, Any]) -> set[Case]:
 
 
 def _figure_inputs(
-    rep: Any,
+    rep: LogAnalysis,
     replayed: bool,
     cache_dir: Path | None,
     use_cache: bool,
@@ -733,7 +753,7 @@ def _figure_inputs(
     The log is read again (from the cache or its saved folder) only when the analysis lacks
     them: made without ``figures``, or its worker did not replay a run the figures need.
     """
-    held = getattr(rep, "figures", None)
+    held = getattr(rep, "figures", None)  # a test's stand-in for a LogAnalysis may lack it
     data = None
     if isinstance(held, Path):
         data = pickle.loads(held.read_bytes())  # our own spool file, written by analyse_logs
@@ -766,7 +786,7 @@ def _reload(
 
 
 def _replay_figures(
-    representatives: dict[Case, Any],
+    representatives: dict[Case, LogAnalysis],
     cache_dir: Path | None,
     use_cache: bool,
     warnings: list[str] | None = None,

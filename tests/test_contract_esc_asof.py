@@ -183,15 +183,16 @@ def test_writer_and_reader_use_the_one_layout() -> None:
 
 
 # Every way the code has had of changing the ESC layout; only esc_layout.py may hold one.
+# (The last: the ULog reader's rotor column built per ESC slot before esc_long took it.)
 _LAYOUT_CHANGES = re.compile(
     r"pivot_table\(|np\.tile\(np\.arange\(1, N_ROTORS|np\.repeat\([^)]*N_ROTORS\)"
-    r"|reshape\(-1, N_ROTORS\)|values\[inverse, rotor"
+    r"|reshape\(-1, N_ROTORS\)|values\[inverse, rotor|\"rotor\": np\.full\("
 )
 
 
-# Layout changes not yet moved onto esc_layout (issue 10 §3, left for their owners): the MAVLink
-# writer's ESC_TELEMETRY pivot. A new one anywhere else fails the test.
-KNOWN_REMAINING = {"fahex_analysis/logformat/tlog_writer.py": 1}
+# Layout changes not yet moved onto esc_layout: none (the tlog writer's ESC_TELEMETRY pivot
+# and the ULog/MAVLink readers' hand-built rows went last). A new one anywhere fails the test.
+KNOWN_REMAINING: dict[str, int] = {}
 
 
 def test_no_other_module_changes_the_esc_layout() -> None:

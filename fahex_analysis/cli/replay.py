@@ -70,9 +70,10 @@ def _atomic(path: Path, write: Callable[[Path], None]) -> None:
 
 
 def controller_table(result: ReplayResult, rep: ControllerReplay) -> pd.DataFrame:
-    """The recomputed signals in the controller-table layout (for MCAP)."""
+    """The recomputed signals as the declared ``controller`` table (``schema.table_frame``)."""
     import numpy as np
-    import pandas as pd
+
+    from fahex_analysis.schema import table_frame
 
     out = rep.output
     data: dict[str, object] = {"t": result.t, "controller": rep.controller}
@@ -85,7 +86,7 @@ def controller_table(result: ReplayResult, rep: ControllerReplay) -> pd.DataFram
     for prefix, block in (("noise", result.inputs.noise), ("y_dot0", out.y_dot0), ("u0", out.u0)):
         for j in range(6):
             data[f"{prefix}_{j + 1}"] = np.ascontiguousarray(block[:, j])
-    return pd.DataFrame(data)[CONTROLLER_COLUMNS]
+    return table_frame("controller", data)
 
 
 def _mcap_paths(out: Path, kinds: Sequence[str]) -> dict[str, Path]:

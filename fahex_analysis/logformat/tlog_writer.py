@@ -35,6 +35,7 @@ import numpy.typing as npt
 import pandas as pd
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from fahex_analysis.esc_layout import N_ESC_ROTORS, esc_wide
 from fahex_analysis.frames import frd_from_flu, ned_from_enu, q_ned_frd_from_enu_flu
 
 LINK_DELAY_NS = 1_500_000  # one-way serial/UDP link delay between flight controller and companion
@@ -63,6 +64,7 @@ _ESC_TELEMETRY = np.dtype(
         ("temperature", "u1", (4,)),
     ]
 )
+_ESC_FIELDS = ("speed", "voltage", "current", "temperature")  # the esc table's values
 _TIMESYNC = np.dtype([("tc1", "<i8"), ("ts1", "<i8")])
 
 
@@ -127,40 +129,46 @@ def _batch_pose(pose: pd.DataFrame, clock: _Clock, start_ns: int) -> _Batch:
 
 
 def _batches_esc(esc: pd.DataFrame, start_ns: int) -> list[_Batch]:
-    """ESC_TELEMETRY_1_TO_4 and _5_TO_8 per sample; these messages carry no stamp of their own."""
-    wide = esc.pivot_table(
-        index="t",
-        columns="rotor",
-        values=["speed", "voltage", "current", "temperature"],
-        aggfunc="first",
-        dropna=False,
-    )
-    t_ns = start_ns + np.round(wide.index.to_numpy(dtype=np.float64) * 1e9).astype(np.int64)
+    """ESC_TELEMETRY_1_TO_4 and _5_TO_8 per sample; these messages carry no stamp of their own.
+
+    One message pair per distinct stamp of the table (``esc_layout.esc_wide``, the one long →
+    wide function); a rotor without a sample at a stamp is sent as zeros. A slot's ``count`` is
+    non-zero for the rotors the table has at all; slots 7 and 8 are always empty.
+    """
+    rotor = esc["rotor"].to_numpy()
+    if len(rotor) and not np.isin(rotor, np.arange(1, N_ESC_ROTORS + 1)).all():
+        raise ValueError(
+            f"esc rotor numbers must be 1..{N_ESC_ROTORS}, got {rotor.min()}..{rotor.max()}"
+        )
+    t = esc["t"].to_numpy(dtype=np.float64)
+    stamps, wide = esc_wide(t, rotor, {f: esc[f].to_numpy() for f in _ESC_FIELDS})
+    seconds = np.asarray(stamps, dtype=np.float64)  # the table's t, already float64
+    t_ns = start_ns + np.round(seconds * 1e9).astype(np.int64)
+    # Rotors with any row at a stamp: their slots count messages even when a value is NaN.
+    reports = np.isin(np.arange(1, N_ESC_ROTORS + 1), rotor[np.isfinite(t)])
+    slots = np.zeros(8, dtype=bool)
+    slots[:N_ESC_ROTORS] = reports
+    pad = ((0, 0), (0, 8 - N_ESC_ROTORS))  # ESCs 7, 8 of the second message: none
 
     def block(field: str, first: int) -> np.ndarray:
-        cols = [
-            wide[(field, r)].to_numpy(np.float64)
-            if (field, r) in wide.columns
-            else np.zeros(len(wide))
-            for r in range(first, first + 4)
-        ]
-        return np.stack(cols, axis=1)
+        padded = np.pad(wide[field], pad, constant_values=np.nan)
+        return padded[:, first - 1 : first + 3]
 
     out = []
     for first, message, order in (
         (1, mavlink2.MAVLink_esc_telemetry_1_to_4_message, 2),
         (5, mavlink2.MAVLink_esc_telemetry_5_to_8_message, 3),
     ):
-        present = np.array([("speed", r) in wide.columns for r in range(first, first + 4)])
+        present = slots[first - 1 : first + 3]
         if not present.any():
             continue
-        rec = np.zeros(len(wide), dtype=_ESC_TELEMETRY)
+        rec = np.zeros(len(stamps), dtype=_ESC_TELEMETRY)
         rec["rpm"] = _u16(np.abs(block("speed", first)) * _RPM_PER_RAD_S)
         rec["voltage"] = _u16(block("voltage", first) * 100.0)  # centivolt
         rec["current"] = _u16(block("current", first) * 100.0)  # centiampere
         temp = np.clip(np.nan_to_num(np.round(block("temperature", first))), 0, 255)
         rec["temperature"] = temp.astype(np.uint8)
-        counter = (np.arange(1, len(wide) + 1) % 65536).astype(np.uint16)
+        counter = (np.arange(1, len(stamps) + 1) % 65536).astype(np.uint16)
         rec["count"] = np.where(present[None, :], counter[:, None], 0)
         out.append(_Batch(t_ns + LINK_DELAY_NS, order, _FC, message, rec))
     return out
