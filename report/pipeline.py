@@ -584,6 +584,7 @@ def build_report(
     topic_map: TopicMap | None = None,
     failures: Sequence[LogFailure] = (),
     numbers: ReportBuild | None = None,
+    executor: Executor | None = None,
 ) -> ReportBuild:
     """Campaign statistics of ``analyses`` and, when ``out_dir`` is given, the report folder.
 
@@ -593,7 +594,8 @@ def build_report(
     ``failures``: the runs that could not be analysed, listed in index.html beside the skipped
     outputs. ``ReportBuild.skipped`` lists every output not made (each run's, then the
     figures'). The drawn runs' figure inputs come from their analyses (in memory or spooled);
-    only an analysis made without them (``figures=False``) has its log read again here.
+    an analysis made without them (``figures=False``: the cached report's) has its log read
+    for them on ``executor`` (None: here) — the drawn runs only, each replayed at most once.
     """
     base = numbers if numbers is not None else campaign_numbers(analyses)
     if out_dir is None:
@@ -612,10 +614,9 @@ def build_report(
     timings: dict[str, float] = {}
     start = time.perf_counter()
     replayed = _replay_cases(representatives)
-    inputs = {
-        case: _figure_inputs(rep, case in replayed, cache_dir, use_cache, topic_map, series=True)
-        for case, rep in representatives.items()
-    }
+    inputs = _drawn_figure_inputs(
+        representatives, replayed, cache_dir, use_cache, topic_map, executor
+    )
     series = {case: fd.series for case, fd in inputs.items() if fd.series is not None}
     timings["series"] = time.perf_counter() - start
     windows = {case: rep.windows for case, rep in representatives.items()}
@@ -753,12 +754,7 @@ def _figure_inputs(
     The log is read again (from the cache or its saved folder) only when the analysis lacks
     them: made without ``figures``, or its worker did not replay a run the figures need.
     """
-    held = getattr(rep, "figures", None)  # a test's stand-in for a LogAnalysis may lack it
-    data = None
-    if isinstance(held, Path):
-        data = pickle.loads(held.read_bytes())  # our own spool file, written by analyse_logs
-    elif isinstance(held, FigureData):
-        data = held
+    data = _held_figure_data(rep)
     if (
         data is not None
         and (data.series is not None or not series)
@@ -774,6 +770,68 @@ def _figure_inputs(
     if plotted is None and series:
         plotted = _series(log, rep.metrics)
     return figure_data(log, rep.run, plotted, replay_figures=replayed)
+
+
+def _held_figure_data(rep: LogAnalysis) -> FigureData | None:
+    """The figure inputs ``rep``'s analysis made (in memory or spooled), or None."""
+    held = getattr(rep, "figures", None)  # a test's stand-in for a LogAnalysis may lack it
+    if isinstance(held, Path):
+        data: FigureData = pickle.loads(held.read_bytes())  # our spool file (analyse_logs)
+        return data
+    return held if isinstance(held, FigureData) else None
+
+
+def _drawn_figure_inputs(
+    representatives: dict[Case, LogAnalysis],
+    replayed: set[Case],
+    cache_dir: Path | None,
+    use_cache: bool,
+    topic_map: TopicMap | None,
+    executor: Executor | None,
+) -> dict[Case, FigureData]:
+    """Every drawn run's figure inputs: those its analysis made, the others on ``executor``.
+
+    A run whose inputs its analysis did not make (a cached report's workers make none: the
+    drawn runs are known only once every run's metrics are in) has its log read again for
+    them, in a worker; the spool files stay with this process (a cluster may not see them).
+    """
+    inputs: dict[Case, FigureData] = {}
+    todo: list[Case] = []
+    for case, rep in representatives.items():
+        data = _held_figure_data(rep)
+        if data is not None and data.series is not None and (data.replayed or case not in replayed):
+            inputs[case] = _figure_inputs(rep, case in replayed, None, False, None, series=True)
+        else:
+            todo.append(case)
+    work = [
+        _Drawn(
+            replace(representatives[c], figures=None),
+            c in replayed,
+            cache_dir,
+            use_cache,
+            topic_map,
+        )
+        for c in todo
+    ]
+    inputs.update(zip(todo, per_log(_drawn_inputs, work, executor), strict=True))
+    return {case: inputs[case] for case in representatives}
+
+
+class _Drawn(NamedTuple):
+    """One drawn run's figure-input work item (picklable, for a worker process)."""
+
+    rep: LogAnalysis
+    replayed: bool  # the run feeds a replay figure
+    cache_dir: Path | None
+    use_cache: bool
+    topic_map: TopicMap | None
+
+
+def _drawn_inputs(item: _Drawn) -> FigureData:
+    """``_figure_inputs`` of a drawn run, with its series (a module function: it pickles)."""
+    return _figure_inputs(
+        item.rep, item.replayed, item.cache_dir, item.use_cache, item.topic_map, series=True
+    )
 
 
 def _reload(

@@ -1,9 +1,12 @@
-"""The report is assembled once (issue 10, deliverable 5).
+"""The report is assembled once (issue 10, deliverable 5; issue 14: work only where used).
 
-Every log is loaded once and replayed at most once in a whole ``fahex-report`` (with ``--check``
-too): the workers make the drawn runs' figure inputs (series, replay frames), the parent reads
-them back instead of re-reading the logs. The campaign statistics and the GEO–INDI comparisons
-are computed once, and metrics.json stores each number once (docs/report.md#metrics-json).
+In a whole ``fahex-report`` (with ``--check`` too) no log is replayed twice and no run that is
+not drawn is replayed or read for figures: with the cache, the workers compute every run's
+metrics from the tables the metrics read, and only the drawn runs (known once every run's
+metrics are in) are opened again for their figure inputs (series, replay frames), each replayed
+once. Without the cache, each worker makes its run's figure inputs from the log in hand (a log
+is ingested once). The campaign statistics and the GEO–INDI comparisons are computed once, and
+metrics.json stores each number once (docs/report.md#metrics-json).
 """
 
 from __future__ import annotations
@@ -69,12 +72,13 @@ def test_each_log_is_loaded_and_replayed_once(counted: Counter[str], tmp_path: P
 
     out = tmp_path / "report"
     assert report_main([*common, "--out", str(out), "--check", str(tmp_path / "e.json")]) == 0
-    # One load per log (was three for a drawn run: the analysis, its series, its replay figure),
-    # one replay per drawn run (both are drawn: replay_residual and disturbance_exp2), no more.
+    # Both runs are drawn (one per case): each is opened for its metrics, then for its figure
+    # inputs (was three times: the analysis, its series, its replay figure); each is replayed
+    # once (replay_residual of the first case, disturbance_exp2 of exp2/indi/nominal).
     assert {k: v for k, v in counted.items() if k.startswith("load")} == {
-        f"load {log.name}": 1 for log in LOGS
+        f"load {log.name}": 2 for log in LOGS
     }
-    assert counted["replay"] <= len(LOGS)
+    assert counted["replay"] == len(LOGS)
     assert counted["campaign"] == 1 and counted["compare"] == 1  # were 2 and 2 with --check
     figures = {p.name for p in (out / "figures").glob("*.png")}
     assert figures == {"fig2_exp2.png", "replay_residual.png", "disturbance_exp2.png"}
@@ -92,6 +96,37 @@ def test_each_log_is_loaded_and_replayed_once(counted: Counter[str], tmp_path: P
     assert doc["drawn_runs"] == {
         "exp2/geo/nominal": "exp2_geo_nominal_run01",
         "exp2/indi/nominal": "exp2_indi_nominal_run01",
+    }
+
+
+def test_runs_not_drawn_are_read_once_and_never_replayed(
+    counted: Counter[str], tmp_path: Path
+) -> None:
+    """Three runs of one case: the two not drawn cost their metrics' reads, nothing more."""
+    from fahex_analysis.cli.sim import main as sim_main
+
+    logs = tmp_path / "logs"
+    flags = ["--controllers", "geo", "--conditions", "nominal", "--duration-scale", "0.2"]
+    assert sim_main(["exp2", "--runs", "3", *flags, "--out", str(logs), "--quiet"]) == 0
+    counted.clear()
+    out = tmp_path / "report"
+    common = ["--cache-dir", str(tmp_path / "cache"), "--quiet", "--no-pdf", "--jobs", "1"]
+    assert report_main([str(logs), *common, "--out", str(out)]) == 0
+    drawn = json.loads((out / "metrics.json").read_text())["drawn_runs"]["exp2/geo/nominal"]
+    loads = {
+        k.removeprefix("load ").removesuffix(".mcap"): v
+        for k, v in counted.items()
+        if k.startswith("load")
+    }
+    assert loads == {
+        f"exp2_geo_nominal_run0{i}": 2 if f"exp2_geo_nominal_run0{i}" == drawn else 1
+        for i in (1, 2, 3)
+    }
+    # One replay, of the drawn run: both replay figures show the one exp2 case.
+    assert counted["replay"] == 1
+    assert {p.name for p in (out / "figures").glob("*.png")} >= {
+        "replay_residual.png",
+        "disturbance_exp2.png",
     }
 
 

@@ -283,7 +283,9 @@ def _report(
         topic_map=topic_map,
         required=REQUIRED_TABLES if args.strict else (),
         executor=executor,
-        figures=not args.no_report,
+        # With the cache, the drawn runs' figure inputs are made once they are known
+        # (build_report); without it, each worker makes its run's (a log is read once).
+        figures=not args.no_report and not use_cache,
         spool=spool,
     )
     for failure in failures:
@@ -341,6 +343,7 @@ def _report(
             topic_map=topic_map,
             failures=failures,
             numbers=numbers,  # computed once, above
+            executor=executor,
         )
         _print_skipped(build.skipped[len(numbers.skipped) :])  # the figures'
     for warning in build.warnings[:20]:
