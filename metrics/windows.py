@@ -131,7 +131,7 @@ def _events(log: FlightLog) -> pd.DataFrame:
 
 
 def _pose_times(log: FlightLog) -> npt.NDArray[np.float64]:
-    pose = log.table("pose")
+    pose = log.table("pose", ["t"])  # a cached log reads (or has read) only the stamps
     if "t" not in pose.columns:
         return np.empty(0)
     t = pose["t"].to_numpy(dtype=np.float64)
