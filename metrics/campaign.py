@@ -43,6 +43,7 @@ from fahex_analysis.metrics.compare import compare_controllers
 from fahex_analysis.metrics.run_stats import (
     RunMetrics,
     case_sort_key,
+    pooled,
     run_sort_key,
     runs_to_pandas,
 )
@@ -235,11 +236,10 @@ class CampaignMetrics:
             rows.append((metric, "mean", float(np.mean(means)), unit, n_runs, n_samples))
             rows.append((metric, "peak", float(np.mean(peaks)), unit, n_runs, n_samples))
             if metric in POOLED_METRICS:
-                pooled = np.concatenate([r.samples(metric) for r in runs])
-                rows.append(
-                    (metric, "pooled_mean", float(np.mean(pooled)), unit, n_runs, int(pooled.size))
-                )
-                rows.append((metric, "pooled_std", _std(pooled), unit, n_runs, int(pooled.size)))
+                both = pooled([r.moments(metric) for r in runs])
+                std = math.sqrt(both.m2 / (both.n - 1)) if both.n >= 2 else math.nan
+                rows.append((metric, "pooled_mean", both.mean, unit, n_runs, both.n))
+                rows.append((metric, "pooled_std", std, unit, n_runs, both.n))
             rows.append((metric, "run_mean", float(np.mean(means)), unit, n_runs, n_samples))
             rows.append((metric, "run_std", _std(means), unit, n_runs, n_samples))
 

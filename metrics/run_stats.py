@@ -27,7 +27,7 @@ is the number of reached steps).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -87,6 +87,41 @@ class SignalStats(NamedTuple):
     peak: float
 
 
+class Moments(NamedTuple):
+    """Count, mean and sum of squared deviations (M2) of one run's samples of a signal.
+
+    What the pooled statistics of a case need of a run: pooling runs combines their moments
+    (``pooled``), so a report keeps three numbers per run instead of every sample, and the
+    parent's memory does not grow with the samples of its runs.
+    """
+
+    n: int
+    mean: float
+    m2: float
+
+    @classmethod
+    def of(cls, values: FloatArray) -> Moments:
+        """The moments of ``values`` (finite samples; empty: n = 0, mean and M2 NaN / 0)."""
+        if not values.size:
+            return NO_SAMPLES
+        mean = float(np.mean(values))
+        return cls(int(values.size), mean, float(np.sum((values - mean) ** 2)))
+
+
+NO_SAMPLES = Moments(0, float("nan"), 0.0)
+
+
+def pooled(parts: Sequence[Moments]) -> Moments:
+    """The moments of the runs' samples taken together (Chan et al.'s exact combination)."""
+    parts = [p for p in parts if p.n]
+    if not parts:
+        return NO_SAMPLES
+    n = sum(p.n for p in parts)
+    mean = sum(p.n * p.mean for p in parts) / n
+    m2 = sum(p.m2 + p.n * (p.mean - mean) ** 2 for p in parts)
+    return Moments(n, mean, m2)
+
+
 @dataclass(frozen=True)
 class RollStep:
     """One roll step of the setpoint and the measured response; ``rise_s`` None = not reached."""
@@ -111,12 +146,6 @@ class RollStep:
         return self.t90 - self.t10
 
 
-def _readonly(a: FloatArray) -> FloatArray:
-    out = np.array(a, dtype=np.float64, copy=True)
-    out.setflags(write=False)
-    return out
-
-
 @dataclass(frozen=True)
 class RunMetrics:
     """Statistics of one run over its evaluation window (see module docstring for units)."""
@@ -139,8 +168,9 @@ class RunMetrics:
     gusts: tuple[Window, ...] = ()
     # What the errors were taken against: the controller's reference model, else the setpoint.
     reference: ReferenceSource = ReferenceSource.CONTROLLER
-    e_lon_samples: FloatArray = field(default_factory=lambda: np.empty(0), compare=False)
-    e_pos_samples: FloatArray = field(default_factory=lambda: np.empty(0), compare=False)
+    # The pooled statistics' inputs (``moments``): the valid samples' count, mean and M2.
+    e_lon_moments: Moments = NO_SAMPLES
+    e_pos_moments: Moments = NO_SAMPLES
 
     def stats(self, metric: str) -> SignalStats:
         """Mean/peak of signal ``metric`` (one of ``SIGNAL_NAMES``)."""
@@ -149,13 +179,13 @@ class RunMetrics:
         value: SignalStats = getattr(self, metric)
         return value
 
-    def samples(self, metric: str) -> FloatArray:
-        """Per-sample values of ``e_lon`` or ``e_pos`` in the window (valid samples only)."""
+    def moments(self, metric: str) -> Moments:
+        """Count, mean and M2 of ``e_lon`` or ``e_pos`` over the window's valid samples."""
         if metric == "e_lon":
-            return self.e_lon_samples
+            return self.e_lon_moments
         if metric == "e_pos":
-            return self.e_pos_samples
-        raise KeyError(f"per-sample values are kept for 'e_lon' and 'e_pos' only, not '{metric}'")
+            return self.e_pos_moments
+        raise KeyError(f"sample moments are kept for 'e_lon' and 'e_pos' only, not '{metric}'")
 
     @property
     def n_roll_steps(self) -> int:
@@ -341,8 +371,8 @@ def run_metrics(
         loads=tuple(load_windows(log, detected=detected_loads, within=win)),
         gusts=tuple(gust_windows(log, detected=detected_gusts, within=win)),
         reference=sig.reference,
-        e_lon_samples=_readonly(sig.e_lon[use]),
-        e_pos_samples=_readonly(sig.e_pos[use]),
+        e_lon_moments=Moments.of(sig.e_lon[use]),
+        e_pos_moments=Moments.of(sig.e_pos[use]),
     )
 
 

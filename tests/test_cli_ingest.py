@@ -153,3 +153,18 @@ def test_real_logs_ingest_with_allow_missing(
     text = capsys.readouterr().out
     assert "imu            11916 rows" in text and "imu             1298 rows" in text
     assert text.count("missing: pose, esc, setpoint") == 3
+
+
+def test_a_folder_is_searched_for_logs_as_the_report_searches_it(tmp_path: Path) -> None:
+    """``fahex-ingest logs --out tables`` takes the logs ``fahex-report logs`` analyses."""
+    logs = tmp_path / "logs"
+    (logs / "exp4").mkdir(parents=True)
+    _tlog(logs / "exp4" / "exp4_geo_250hz_run01.tlog")
+    _tlog(logs / "exp4_indi_250hz_run02.tlog")
+    (logs / "notes.txt").write_text("not a log\n")
+    out = tmp_path / "tables"
+    assert main([str(logs), "--out", str(out), "--no-cache"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "exp4_geo_250hz_run01",
+        "exp4_indi_250hz_run02",
+    ]

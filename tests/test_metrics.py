@@ -212,7 +212,21 @@ def test_nan_samples_are_excluded_and_counted() -> None:
     assert rm.n_nan == 12
     assert rm.n_samples == 200 - 12
     assert rm.dx.mean == pytest.approx(0.1, abs=1e-12)
-    assert rm.e_pos_samples.size == 188 and np.isfinite(rm.e_pos_samples).all()
+    assert rm.e_pos_moments.n == 188 and np.isfinite(rm.e_pos_moments.mean)
+
+
+def test_pooled_moments_equal_the_statistics_of_the_joined_samples() -> None:
+    """A case's pooled mean and std from its runs' moments, as from all samples at once."""
+    from fahex_analysis.metrics.run_stats import Moments, pooled
+
+    rng = np.random.default_rng(5)
+    runs = [rng.gamma(2.0, 0.03, n) + k for k, n in enumerate((500, 1, 2400, 37))]
+    both = pooled([Moments.of(r) for r in runs] + [Moments.of(np.empty(0))])
+    joined = np.concatenate(runs)
+    assert both.n == joined.size
+    assert both.mean == pytest.approx(np.mean(joined), rel=1e-14)
+    assert np.sqrt(both.m2 / (both.n - 1)) == pytest.approx(np.std(joined, ddof=1), rel=1e-13)
+    assert pooled([]).n == 0
 
 
 def test_empty_or_short_window_raises() -> None:

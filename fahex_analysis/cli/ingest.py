@@ -205,7 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         type=Path,
         metavar="LOG",
-        help="log files or ROS 2 bag folders; files sharing a folder and a stem form one run",
+        help="log files, ROS 2 bag folders, saved FlightLog folders, or folders searched "
+        "for them recursively; files sharing a folder and a stem form one run",
     )
     parser.add_argument(
         "--out",
@@ -303,8 +304,12 @@ def _remove_staging(out: Path, pid: int) -> None:
 
 def _validate(args: argparse.Namespace) -> None:
     """Check the options and files before any work; the cache is dropped with a warning."""
+    from fahex_analysis.cli.report import expand_logs
+
     check_jobs(args.jobs)
-    check_inputs(args.logs)
+    # Folders are searched as fahex-report searches them, so ``fahex-ingest logs`` takes the
+    # logs that ``fahex-report logs`` analyses (README: same metrics.csv from the tables).
+    args.logs = expand_logs(check_inputs(args.logs))
     check_output_dir(args.out)
     if args.topic_map is not None:
         check_config_file(args.topic_map, "--topic-map")
