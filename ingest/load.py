@@ -38,7 +38,7 @@ import shutil
 import tempfile
 import tomllib
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -560,12 +560,17 @@ def identify_run(
 
 
 def _clean_each(
-    tables: Mapping[str, Columns | pd.DataFrame], source: str = ""
+    tables: Mapping[str, Columns | pd.DataFrame],
+    source: str = "",
+    *,
+    latency_into: Provenance | None = None,
 ) -> dict[str, tuple[Columns, Provenance]]:
     """Clean every table, each with its own provenance so dropped tables leave no counts.
 
-    Two threads, largest tables first: cleaning is numpy sorts, diffs and reductions, which
+    Two threads, the largest table first: cleaning is numpy sorts, diffs and reductions, which
     release the GIL, and the tables are independent (each result is the same as alone).
+    ``latency_into``: also estimate the Vicon latency from the cleaned pose and IMU (the
+    primary source's) into that provenance, beside the cleaning of the other tables.
     """
 
     def clean(name: str) -> tuple[Columns, Provenance]:
@@ -573,9 +578,33 @@ def _clean_each(
         return clean_columns_stats(name, as_columns(tables[name]), scratch, source)[0], scratch
 
     by_size = sorted(tables, key=lambda name: -len(tables[name]))
+    pair = [name for name in ("pose", "imu") if name in tables]
+    # The pose and IMU right after the largest table: the latency estimate that waits for them
+    # then runs while the other thread is still on that table.
+    order = by_size[:1] + [n for n in pair if n not in by_size[:1]]
+    order += [n for n in by_size if n not in order]
     with ThreadPoolExecutor(max_workers=2, thread_name_prefix="clean") as pool:
-        done = dict(zip(by_size, pool.map(clean, by_size), strict=True))
+        futures = {name: pool.submit(clean, name) for name in order[: 1 + len(pair)]}
+        latency = None
+        if latency_into is not None and len(pair) == 2:
+            latency = pool.submit(
+                _latency_when_clean, futures["pose"], futures["imu"], latency_into
+            )
+        futures.update((name, pool.submit(clean, name)) for name in order[1 + len(pair) :])
+        done = {name: future.result() for name, future in futures.items()}
+        if latency is not None:
+            latency.result()
     return {name: done[name] for name in tables}  # in the reader's order
+
+
+def _latency_when_clean(
+    pose: Future[tuple[Columns, Provenance]],
+    imu: Future[tuple[Columns, Provenance]],
+    provenance: Provenance,
+) -> None:
+    """``_vicon_latency`` of the cleaned pose and IMU, once both are (a cleaning thread's task)."""
+    tables = {"pose": pose.result()[0], "imu": imu.result()[0]}
+    _vicon_latency({n: t for n, t in tables.items() if len(t)}, provenance)
 
 
 def _absorb(target: Provenance, part: Provenance) -> None:
@@ -658,7 +687,9 @@ def _ingest(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[s
         for topic, n in read_prov.message_counts.items():
             provenance.message_counts[topic] = provenance.message_counts.get(topic, 0) + n
         _absorb(provenance, read_prov)
-        cleaned = _clean_each(raw, source.path.name)
+        cleaned = _clean_each(
+            raw, source.path.name, latency_into=provenance if source is primary else None
+        )
         tables = {k: v[0] for k, v in cleaned.items()}
         if source is not primary:
             same_clock = (source.format in ROS_FORMATS) == (primary.format in ROS_FORMATS)
@@ -693,7 +724,6 @@ def _ingest(sources: Sequence[Source], topic_map: TopicMap, required: Sequence[s
     origin_ns = min((int(f["t_ns"].min()) for f in clock_tables if len(f)), default=0)
     provenance.time_origin = origin_ns / 1e9
     provenance.metadata["time_origin_ns"] = str(origin_ns)
-    _vicon_latency({n: merged[n] for n in ("pose", "imu") if n in primary_names}, provenance)
 
     present = sorted(n for n, f in merged.items() if len(f))
     for name in REQUIRED_TABLES:
