@@ -27,16 +27,27 @@ it (``benchmarks/bench_figures.py`` times each figure, before and after):
   moved the PNG's axes by a pixel or two (``tests/test_figure_lookalike.py``).
 - After the layout the ticks are held fixed for the two draws (``_ticks_fixed``): the same
   values and labels, without asking the locators and formatters again on every pass.
-- While saving, each text is laid out and each axis ticked once per state (``_measured_once``):
-  the layout engine and the draws ask for both many times over (four spines, label alignment,
-  tight boxes), and matplotlib recomputes them on every call.
+- While saving, each text is laid out and each axis ticked and its tick labels boxed once per
+  state (``figure_memo.measured_once``): the layout engine and the draws ask for them many
+  times over (four spines, label alignment, tight boxes), and matplotlib recomputes them on
+  every call. Ticks are made for the values in view only (matplotlib makes one for every
+  locator value, two beyond the view on each side, and draws those in view): the ticks drawn
+  and their labels are the same, with 30 % fewer Tick artists made.
+- The PDF is drawn from the PNG's draw (``figure_replay``): the renderer calls of the PNG's
+  walk over the artists are made again on the PDF renderer in points, so the figure is walked
+  once per save. The PDF's operators, paths, colours and fonts are those of its own walk; a
+  text sits where the PNG measured it, as in the PNG (within a point of the PDF's own
+  measure, 2.2 pt for the last entry of a four-column legend). Its page is written to its
+  zlib stream in one call rather than one per operator.
+- No cyclic garbage collection while a figure is drawn or saved (``_gc_paused``).
 - Each font face is embedded as one subset (``ps.fonttype`` 42, which matplotlib 3.11's PDF
   backend reads to size its subsets), and the PNG is compressed at zlib level 3.
 
 Dense lines stay vector in the PDF: decimated, they are no longer where a save spends its time
 (drawing them is a tenth of a figure's draw; rasterizing them would add an image per axes).
-The one process-wide effect is the font registration (the first ``_style()``, not the import):
-a private family added to matplotlib's font manager, which nothing else asks for.
+The process-wide effects are the font registration (the first ``_style()``, not the import):
+a private family added to matplotlib's font manager, which nothing else asks for, and the
+collector paused while a figure function or ``save_figure`` runs (its state restored after).
 """
 
 from __future__ import annotations
@@ -45,7 +56,7 @@ import contextlib
 import functools
 import math
 import os
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
@@ -61,6 +72,8 @@ from fahex_analysis.esc_layout import esc_wide
 from fahex_analysis.flightlog import FlightLog, RunId
 from fahex_analysis.metrics.signals import ErrorSignals, error_signals
 from fahex_analysis.report.decimate import minmax_decimate
+from fahex_analysis.report.figure_memo import measured_once, report_canvas_class
+from fahex_analysis.report.figure_replay import recorded, replayed
 
 if TYPE_CHECKING:
     from matplotlib.typing import RcKeyType
@@ -370,12 +383,33 @@ def _style() -> Iterator[None]:
         yield
 
 
-def _new_figure(width_in: float, height_in: float) -> Figure:
-    # Agg canvas chosen here, per figure, instead of matplotlib.use() at import time.
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+@contextlib.contextmanager
+def _gc_paused() -> Iterator[None]:
+    """No cyclic garbage collection while a figure is drawn or saved (restored after).
 
+    Why: a figure makes 10⁵ container objects (artists, transforms, paths, Bboxes), and every
+    few hundred allocations CPython's collector walks the young ones again: 80 young and 7
+    older collections (50 ms) during figure 1's draw and save, none of which frees anything,
+    since the figure holds all of them until it is dropped. Paused, they are walked once, after;
+    counting that collection and the one that frees the figure, figures 1 and 2 take 5–9 % less
+    CPU.
+    """
+    import gc
+
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
+def _new_figure(width_in: float, height_in: float) -> Figure:
+    # Agg canvas chosen here, per figure, instead of matplotlib.use() at import time; its
+    # renderer lays each text string out once (``figure_memo.report_canvas_class``).
     fig = Figure(figsize=(width_in, height_in), layout="constrained")
-    FigureCanvasAgg(fig)
+    report_canvas_class()(fig)
     return fig
 
 
@@ -512,7 +546,7 @@ def figure_exp1(
         ("exp1", "indi", "cf0.5"),
     ]
     titles = ("GEO nominal", "INDI nominal", "GEO 0.5× c_f", "INDI 0.5× c_f")
-    with _style():
+    with _gc_paused(), _style():
         fig = _new_figure(PAGE_WIDTH_IN, 6.2)
         axs = fig.subplots(4, 4, squeeze=False)
         for col, (case, title) in enumerate(zip(cases, titles, strict=True)):
@@ -579,7 +613,7 @@ def figure_exp2(
     """Figure 2: columns GEO, INDI × rows attitude, position error, rotor speeds; load shaded."""
     wins = windows or {}
     columns = _columns(PAGE_WIDTH_IN, 2, decimate)
-    with _style():
+    with _gc_paused(), _style():
         fig = _new_figure(PAGE_WIDTH_IN, 4.6)
         axs = fig.subplots(3, 2, squeeze=False, sharex="col")
         for col, ctrl in enumerate(("geo", "indi")):
@@ -628,7 +662,7 @@ def figure_exp3(
     """Figure 3: 2 × 2 (columns no gust / gust, rows GEO / INDI), attitude ref vs measured."""
     wins = windows or {}
     columns = _columns(PAGE_WIDTH_IN, 2, decimate)
-    with _style():
+    with _gc_paused(), _style():
         fig = _new_figure(PAGE_WIDTH_IN, 3.6)
         axs = fig.subplots(2, 2, squeeze=False, sharey=True)
         for row, ctrl in enumerate(("geo", "indi")):
@@ -655,7 +689,7 @@ def figure_exp4(
 ) -> Figure:
     """Figure 4: pitch error, roll error, position error norm at ``condition``, GEO vs INDI."""
     columns = _columns(COLUMN_WIDTH_IN, 1, decimate)
-    with _style():
+    with _gc_paused(), _style():
         fig = _new_figure(COLUMN_WIDTH_IN, 4.0)
         axs = fig.subplots(3, 1, squeeze=False, sharex=True)[:, 0]
         present = False
@@ -718,7 +752,7 @@ def figure_replay_residual(
     b = recomputed[cols].astype("float64").sort_values("t", kind="stable")
     matched = pd.merge_asof(a, b, on="t", direction="nearest", suffixes=("_log", "_rep"))
     columns = _columns(PAGE_WIDTH_IN, 2, decimate)
-    with _style():
+    with _gc_paused(), _style():
         fig = _new_figure(PAGE_WIDTH_IN, 4.2)
         axs = fig.subplots(3, 2, squeeze=False, sharex=True)
         for i, col in enumerate(_W_CMD):
@@ -768,7 +802,7 @@ def figure_disturbance(
     _require(wrench, ["t", *_WRENCH], "disturbance wrench frame")
     w = wrench[["t", *_WRENCH]].astype("float64").sort_values("t", kind="stable")
     columns = _columns(COLUMN_WIDTH_IN, 1, decimate)
-    with _style():
+    with _gc_paused(), _style():
         fig = _new_figure(COLUMN_WIDTH_IN, 3.4)
         axs = fig.subplots(2, 1, squeeze=False, sharex=True)[:, 0]
         for i, name in enumerate(_WRENCH[:3]):
@@ -815,6 +849,13 @@ def _lay_out(fig: Figure, dpi: float) -> None:
     # canvas is kept, so the PNG's draw reuses that renderer (and the text measured on it).
     if not isinstance(canvas, FigureCanvasAgg):
         FigureCanvasAgg(fig)
+    # Each axes back in its grid cell, where a fresh figure has it: the engine starts from the
+    # axes' places, and from its own last result it lands 1e-16 away, which a second save's
+    # PDF (drawn from the PNG's pixels) showed in a last digit.
+    for ax in fig.axes:
+        spec = ax.get_subplotspec()
+        if spec is not None:
+            ax._set_position(spec.get_position(fig))  # type: ignore[attr-defined]
     fig.dpi = dpi
     try:
         engine.execute(fig)
@@ -855,114 +896,13 @@ def _ticks_fixed(fig: Figure) -> Iterator[None]:
             ticker.locator, ticker.formatter = old_locator, old_formatter  # type: ignore[assignment]
 
 
-# The two matplotlib methods ``_measured_once`` shadows per artist (private, matplotlib 3.11:
-# ``Text._get_layout(renderer)``, ``Axis._update_ticks()``; tests/test_report_figures.py checks
-# they exist).
-_TEXT_LAYOUT = "_get_layout"
-_AXIS_TICKS = "_update_ticks"
-
-
-@contextlib.contextmanager
-def _measured_once(fig: Figure) -> Iterator[Callable[[], None]]:
-    """While inside, each of ``fig``'s texts is laid out and each axis ticked once per state.
-
-    matplotlib recomputes both on every query: the layout engine asks each axes for its tight
-    box (its axes, both axis, four spines, the label alignment), each query updates the axis's
-    ticks again (locator, formatter, one Tick per value) and lays out every tick label again
-    (font lookup, font tables, line metrics), and each file's draw does it once more. Their
-    results depend only on the state in the keys below, so one computation serves every query
-    until that state changes. Set per artist (instance attributes shadowing ``Text._get_layout``
-    and ``Axis._update_ticks``), not on the classes, so nothing outside this figure and this
-    block sees it. Yields a function covering the Text artists made since (the layout adds
-    ticks as the axes change size).
-    """
-    from matplotlib.axis import Axis
-    from matplotlib.text import Text
-
-    layouts: dict[tuple[Any, ...], tuple[Any, object]] = {}
-    texts: list[Text] = []
-    axes_: list[Axis] = []
-
-    def text_layout(text: Text) -> Callable[[Any], Any]:
-        original = getattr(Text, _TEXT_LAYOUT).__get__(text)
-
-        def layout(renderer: Any) -> Any:
-            if text.get_wrap():  # wrapping depends on the position: measure each time
-                return original(renderer)
-            key = (
-                id(renderer),
-                text.get_figure(root=True).dpi,  # type: ignore[union-attr]
-                text.get_text(),
-                hash(text.get_fontproperties()),
-                text.get_usetex(),
-                text.get_parse_math(),
-                text.get_linespacing(),
-                text._get_multialignment(),  # type: ignore[attr-defined]
-                text.get_horizontalalignment(),
-                text.get_verticalalignment(),
-                text.get_rotation(),
-                text.get_rotation_mode(),
-            )
-            hit = layouts.get(key)
-            if hit is None:
-                # The renderer is kept with its entry so its id cannot be reused meanwhile.
-                hit = layouts[key] = (original(renderer), renderer)
-            return hit[0]
-
-        return layout
-
-    def axis_ticks(axis: Axis) -> Callable[[], list[Any]]:
-        original = getattr(Axis, _AXIS_TICKS).__get__(axis)
-        last: list[Any] = [None, None]  # key, ticks to draw
-
-        def update_ticks() -> list[Any]:
-            # The ticks follow from the view, the axes' size in pixels (the locator's tick
-            # space) and the locators and formatters (swapped by ``_ticks_fixed``).
-            key = (
-                tuple(axis.get_view_interval()),
-                axis.axes.bbox.bounds,
-                id(axis.major.locator),
-                id(axis.major.formatter),
-                id(axis.minor.locator),
-                id(axis.minor.formatter),
-                len(axis.majorTicks),
-                len(axis.minorTicks),
-            )
-            if last[0] != key:
-                last[1] = original()
-                # The tick lists may grow inside: key them by the lengths they have now.
-                last[0] = (*key[:-2], len(axis.majorTicks), len(axis.minorTicks))
-            return list(last[1])
-
-        return update_ticks
-
-    def cover() -> None:
-        for text in fig.findobj(Text):
-            if _TEXT_LAYOUT not in vars(text):
-                setattr(text, _TEXT_LAYOUT, text_layout(text))
-                texts.append(text)
-
-    for ax in fig.axes:
-        for axis in (ax.xaxis, ax.yaxis):
-            setattr(axis, _AXIS_TICKS, axis_ticks(axis))
-            axes_.append(axis)
-    cover()
-    try:
-        yield cover
-    finally:
-        for text in texts:
-            delattr(text, _TEXT_LAYOUT)
-        for ticked in axes_:
-            delattr(ticked, _AXIS_TICKS)
-
-
 def save_figure(
     fig: Figure, directory: Path, stem: str, *, dpi: int = PNG_DPI
 ) -> tuple[Path, Path]:
     """Write ``stem.pdf`` and ``stem.png`` into ``directory``; byte-identical across runs."""
     directory.mkdir(parents=True, exist_ok=True)
     pdf, png = directory / f"{stem}.pdf", directory / f"{stem}.png"
-    with _style(), _measured_once(fig) as cover_new_texts:
+    with _gc_paused(), _style(), measured_once(fig) as cover_new_texts:
         # savefig with a layout engine draws the whole figure once more (renderer disabled)
         # just to lay it out, for each file. Laying out once here, as the PNG is measured, and
         # saving with no engine draws each file once; the PDF keeps the PNG's layout.
@@ -974,14 +914,18 @@ def save_figure(
                 cover_new_texts()
                 # zlib level 3: the PNG encodes in ~0.6x the time of the default 6, ~9 %
                 # larger; the pixels are the same.
-                fig.savefig(
-                    png,
-                    format="png",
-                    dpi=dpi,
-                    metadata={"Software": None},
-                    pil_kwargs={"compress_level": 3},
-                )
-                fig.savefig(pdf, format="pdf", metadata={"CreationDate": None, "ModDate": None})
+                with recorded(fig, dpi) as png_draw:
+                    fig.savefig(
+                        png,
+                        format="png",
+                        dpi=dpi,
+                        metadata={"Software": None},
+                        pil_kwargs={"compress_level": 3},
+                    )
+                # The PDF makes the PNG draw's renderer calls again, in points
+                # (``figure_replay``): the figure's artists are walked once.
+                with replayed(fig, png_draw):
+                    fig.savefig(pdf, format="pdf", metadata={"CreationDate": None, "ModDate": None})
         finally:
             fig.set_layout_engine(engine)
     return pdf, png

@@ -238,18 +238,29 @@ def test_saving_a_figure_twice_gives_the_same_files_and_leaves_it_as_it_was(
     tmp_path: Path,
 ) -> None:
     # save_figure measures each text and ticks each axis once (instance attributes shadowing
-    # matplotlib's methods while it saves): none may stay behind, and a second save of the same
-    # figure object, laid out again, writes the same bytes.
+    # matplotlib's methods while it saves) and records the PNG's draw for the PDF (the figure's
+    # draw shadowed): none may stay behind, and a second save of the same figure object, laid
+    # out again, writes the same bytes.
     from matplotlib.axis import Axis
     from matplotlib.text import Text
 
+    from fahex_analysis.report import figure_memo
+
     # The methods shadowed exist (a matplotlib that renamed them would just save slower).
-    assert callable(getattr(Text, figs._TEXT_LAYOUT)) and callable(getattr(Axis, figs._AXIS_TICKS))
+    assert callable(getattr(Text, figure_memo.TEXT_LAYOUT))
+    assert all(callable(getattr(Axis, name)) for name in figure_memo.AXIS_METHODS)
     fig = figs.figure_exp2(exp_series())
     first = figs.save_figure(fig, tmp_path / "a", "fig2_exp2", dpi=80)
     assert fig.get_layout_engine() is not None
-    assert not [t for t in fig.findobj(Text) if figs._TEXT_LAYOUT in vars(t)]
-    assert not [a for ax in fig.axes for a in (ax.xaxis, ax.yaxis) if figs._AXIS_TICKS in vars(a)]
+    assert "draw" not in vars(fig)
+    assert not [t for t in fig.findobj(Text) if figure_memo.TEXT_LAYOUT in vars(t)]
+    axes = [a for ax in fig.axes for a in (ax.xaxis, ax.yaxis)]
+    assert not [a for a in axes if set(figure_memo.AXIS_METHODS) & set(vars(a))]
+    renderer = fig.canvas.renderer  # type: ignore[attr-defined]  # the PNG draw's
+    assert "draw_path" not in vars(renderer)
+    assert vars(renderer)["draw_markers"] == renderer._renderer.draw_markers  # Agg's own
+    # The canvas's own text memo (figure_memo.report_canvas_class), not the PNG's recorder.
+    assert vars(renderer)["draw_text"].__qualname__.startswith("_laid_out_once")
     second = figs.save_figure(fig, tmp_path / "b", "fig2_exp2", dpi=80)
     for one, two in zip(first, second, strict=True):
         assert one.read_bytes() == two.read_bytes(), f"{one.name} differs between two saves"
