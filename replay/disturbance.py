@@ -39,7 +39,6 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
-from scipy.signal import butter, sosfiltfilt
 
 from fahex_analysis.control import ControllerInputs, ControllerParams
 from fahex_analysis.control.controller import design_filter
@@ -174,6 +173,10 @@ def _lowpass(x: Array, dt: float, cutoff_hz: float) -> Array:
     nyq = 0.5 / dt
     if cutoff_hz >= 0.9 * nyq or len(x) < 16:
         return x.copy()
+    # scipy.signal costs ~1 s to import (it loads scipy.stats, optimize, interpolate): only here,
+    # so a report or a replay that estimates no disturbance wrench never pays it.
+    from scipy.signal import butter, sosfiltfilt
+
     sos = butter(2, cutoff_hz / nyq, output="sos")
     # Zero phase, so smoothing moves no edge; the filters' own delay is removed separately.
     return np.asarray(sosfiltfilt(sos, x, axis=0))

@@ -18,8 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import expm
-from scipy.signal import lfilter, lfilter_zi
 
 Array = NDArray[np.float64]
 
@@ -40,6 +38,8 @@ class DiscreteFilter:
         aug = np.zeros((3, 3))
         aug[:2, :2] = a * dt
         aug[:2, 2] = b * dt
+        from scipy.linalg import expm  # scipy where it is used: importing control stays light
+
         phi = expm(aug)
         return cls(ad=phi[:2, :2].copy(), bd=phi[:2, 2].copy(), dt=dt)
 
@@ -64,6 +64,10 @@ class DiscreteFilter:
 
     def filter_series(self, m: Array) -> tuple[Array, Array]:
         """Filter a whole series along axis 0 from rest on m[0]; (T, ...) → (value, derivative)."""
+        # scipy.signal costs ~0.5–1 s to import (stats, optimize, interpolate): only where a
+        # whole series is filtered (replay), not for every importer of the controllers.
+        from scipy.signal import lfilter, lfilter_zi
+
         b_val, b_der, den = self.transfer_functions()
         # Steady state of lfilter's realisation for the constant input m[0]: the same system at
         # rest on the first sample as x_{-1} = [m_0, 0], so the two agree for any later input.
