@@ -2,20 +2,22 @@
 
 ``identify(logs, config)`` estimates what the controllers' model relies on — per-rotor c_f,
 c_τ/c_f, CoM offset, inertia diagonal, body drag — from the IMU (specific force, angular rate),
-the ESC rotor speeds and the motion capture; the rotor time constant from the commanded vs the
-measured speeds; and each source's latency against the IMU. 95 % intervals come from a
-heteroskedasticity-and-autocorrelation-consistent (Newey–West, Bartlett kernel, Andrews
-bandwidth) sandwich covariance, because the residuals are coloured. Parameters the logs do not
-excite are reported as not identifiable, kept at their nominal value, and the rest refitted.
-Equations, frames and limits: docs/identification.md.
+the ESC rotor speeds and the motion capture, jointly with the ESC latency (``identify_ne``); the
+rotor time constant from the commanded vs the measured speeds; and the motion capture's latency
+against the IMU. 95 % intervals: per parameter the larger of a Newey–West HAC sandwich and a
+delete-a-block jackknife (``identify_stats``), because the residuals are coloured; a parameter
+the logs cannot separate from c_τ/c_f (when it is not identified) gets the whole range the
+config declares for it. Parameters the logs do not excite are reported as not identifiable, kept
+at their nominal value, and the rest refitted. Equations, frames and limits:
+docs/identification.md.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,6 +25,7 @@ from numpy.typing import NDArray
 from fahex_analysis.errors import ConfigError, MissingSignalError
 from fahex_analysis.flightlog import FlightLog
 from fahex_analysis.quaternion import quat_rotate_inverse
+from fahex_analysis.replay import identify_ne as ne
 from fahex_analysis.replay.identify_model import (
     CF_NAMES,
     COM_NAMES,
@@ -34,15 +37,10 @@ from fahex_analysis.replay.identify_model import (
     IdentifiedParameter,
     nominal_values,
 )
+from fahex_analysis.replay.identify_ne import THETA_NAMES, Fit
+from fahex_analysis.replay.identify_stats import Z95, joint_cov, scalar_se
 from fahex_analysis.replay.inputs import esc_wide, log_label
-from fahex_analysis.vehicle import (
-    N_ROTORS,
-    G,
-    VehicleConfig,
-    rotor_axes,
-    rotor_positions,
-    spin_directions,
-)
+from fahex_analysis.vehicle import N_ROTORS, G, VehicleConfig
 
 Array = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -51,7 +49,8 @@ LOWPASS_HZ = 8.0  # zero-phase low-pass of every signal: removes rotor vibration
 FIT_RATE_HZ = 50.0  # samples kept after filtering (the filter leaves little above 8 Hz)
 EDGE_S = 0.4  # trimmed at each end of a log and around excluded windows (filter transients)
 LOAD_MARGIN_S = (0.3, 0.8)  # before on / after off: string take-up and release, gust decay
-Z95 = 1.959963984540054
+POSE_MIN_SNR = 20.0  # rotation RMS over rate-noise RMS a log needs for the pose latency
+BIAS_KNOT_S = 10.0  # knots of the accelerometer bias's drift (docs/identification.md#bias)
 # A parameter counts as identified when its 95 % half-width is below this (the issue's
 # tolerances halved: then the estimate is within tolerance in ≳ 95 % of logs).
 RESOLUTION = {
@@ -65,9 +64,9 @@ RESOLUTION = {
     "latency_pose": ("abs", 0.001),
     "command_dead_time": ("abs", 0.001),
 }
-# Newton–Euler parameter vector θ (scaled for conditioning): c_f,i / c_f nominal (6),
-# (c_τ/c_f) / nominal, CoM offset [mm] (3), J / J nominal (3), drag [N/(m/s)²] (3).
-THETA_NAMES = (*CF_NAMES, "ctau_over_cf", *COM_NAMES, *INERTIA_NAMES, *DRAG_NAMES)
+
+# c_τ/c_f relative to nominal when the config declares no range for it (``ctau_scale``).
+CTAU_RANGE_DEFAULT = (0.7, 1.3)
 _ESC_GRID_S = np.arange(-0.002, 0.0121, 0.001)
 _POSE_GRID_S = np.arange(-0.002, 0.0201, 0.0005)
 _CMD_GRID_TICKS = np.arange(0.0, 5.01, 0.25)  # dead time grid [controller ticks]
@@ -94,19 +93,6 @@ class _Raw:
     cmd_t: Array | None  # (C,) controller ticks
     cmd_w: Array | None  # (C, 6) commanded speeds [rad/s]
     windows: tuple[tuple[float, float], ...]  # excluded (known external load)
-
-
-@dataclass(frozen=True)
-class _Fit:
-    """Filtered, decimated Newton–Euler signals of one log at given latencies."""
-
-    u: Array  # (n, 6) w² of the rotors
-    acc: Array  # (n, 3) specific force minus the accelerometer bias
-    w: Array  # (n, 3) angular rate
-    dw: Array  # (n, 3) angular acceleration
-    v_body: Array  # (n, 3) velocity in body axes (drag)
-    lateral_n: float  # RMS of the lateral body force m·a_xy [N]
-    n_full: int  # samples at the IMU rate behind the n kept
 
 
 def _table(log: FlightLog, name: str, columns: Sequence[str]) -> Array:
@@ -180,6 +166,17 @@ def _interp(t: Array, tp: Array, values: Array) -> Array:
     return np.stack([np.interp(t, tp, values[:, j]) for j in range(values.shape[1])], axis=1)
 
 
+def _derivative(x: Array, dt: float) -> Array:
+    """Time derivative along axis 0 by the fourth-order central difference (second-order at the
+    ends, which the edge trim drops). np.gradient's second-order one attenuates a component of
+    frequency f by (2π f dt)²/6 — 7e-4 at 5 Hz and 500 Hz — which, with the inertia given, c_τ/c_f
+    absorbs as a bias of two to four standard errors."""
+    out = np.gradient(x, dt, axis=0)
+    if len(x) >= 5:
+        out[2:-2] = (x[:-4] - 8 * x[1:-3] + 8 * x[3:-1] - x[4:]) / (12 * dt)
+    return np.asarray(out)
+
+
 def _keep_mask(raw: _Raw, t: Array) -> BoolArray:
     """Samples inside every source's span, away from the edges and the excluded windows."""
     t0 = max(raw.t[0], raw.esc_t[0], raw.pose_t[0]) + EDGE_S
@@ -192,15 +189,15 @@ def _keep_mask(raw: _Raw, t: Array) -> BoolArray:
 
 @dataclass(frozen=True)
 class _Base:
-    """What the signals share across ESC shifts: everything but the rotor inputs."""
+    """What the signals share across ESC latencies: everything but the rotor inputs."""
 
-    fit: _Fit  # u left empty
+    fit: Fit  # u, du left empty
     idx: NDArray[np.intp]  # IMU samples kept
     rate_hz: float
 
 
 def _base(raw: _Raw, mass: float, pose_latency: float) -> _Base:
-    """The filtered IMU and motion-capture signals on the IMU grid, bias-corrected, decimated."""
+    """The filtered IMU and motion-capture signals on the IMU grid, decimated."""
     t = raw.t
     dt = float(np.median(np.diff(t)))
     rate = 1.0 / dt
@@ -210,217 +207,131 @@ def _base(raw: _Raw, mass: float, pose_latency: float) -> _Base:
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     block = _lowpass(np.concatenate((raw.acc, raw.gyro, p), axis=1), rate)
     acc, gyro, pf = block[:, 0:3], block[:, 3:6], block[:, 6:9]
-    dw = np.gradient(gyro, dt, axis=0)
-    v = np.gradient(pf, dt, axis=0)
-    a_world = np.gradient(v, dt, axis=0)
+    dw = _derivative(gyro, dt)
+    v = _derivative(pf, dt)
+    a_world = _derivative(v, dt)
     keep = _keep_mask(raw, t)
     if np.count_nonzero(keep) < rate:
         raise IdentificationError(
             f"{raw.label}: less than 1 s of flight outside the known-load windows and edges"
         )
     # The accelerometer's bias is what its specific force has beyond the motion capture's
-    # (a mean of a derivative telescopes, so the mocap side is almost noise-free).
+    # (a mean of a derivative telescopes, so the mocap side is almost noise-free at the low
+    # frequencies the bias has); its error is carried into θ's intervals (identify_ne).
     mocap_sf = quat_rotate_inverse(q, a_world + G * np.array([0.0, 0.0, 1.0]))
-    bias = np.mean(acc[keep] - mocap_sf[keep], axis=0)
     step = max(1, round(rate / FIT_RATE_HZ))
     idx = np.flatnonzero(keep)[::step]
-    acc_c = acc[idx] - bias
-    fit = _Fit(
-        u=np.empty((0, N_ROTORS)),
-        acc=acc_c,
+    basis, bias = ne.bias_track(acc[idx], mocap_sf[idx], t[idx], BIAS_KNOT_S)
+    empty = np.empty((0, N_ROTORS))
+    fit = Fit(
+        u=empty,
+        du=empty,
+        u_torque=empty,
+        du_torque=empty,
+        acc=acc[idx],
+        sf_mocap=mocap_sf[idx],
+        basis=basis,
         w=gyro[idx],
         dw=dw[idx],
         v_body=quat_rotate_inverse(q[idx], v[idx]),
-        lateral_n=float(mass * np.sqrt(np.mean(np.sum(acc_c[:, :2] ** 2, axis=1)))),
+        bias=bias,
+        lateral_n=float(mass * np.sqrt(np.mean(np.sum((acc[idx] - bias)[:, :2] ** 2, axis=1)))),
         n_full=int(np.count_nonzero(keep)),
     )
     return _Base(fit, idx, rate)
 
 
-def _signals(
-    raw: _Raw, mass: float, esc_latency: float, pose_latency: float, base: _Base | None = None
-) -> _Fit:
-    """The filtered Newton–Euler signals of ``raw`` at the given latencies [s]."""
-    base = _base(raw, mass, pose_latency) if base is None else base
-    w = _interp(raw.t + esc_latency, raw.esc_t, raw.esc_w)
-    u = _lowpass(w * np.abs(w), base.rate_hz)[base.idx]
-    return replace(base.fit, u=u)
+class _RotorRipple:
+    """The identified rotor lag between the ESC samples: what interpolating them misses.
+
+    Between two ESC samples the rotor follows its lag towards commands that switch in between,
+    not the chord that interpolation draws. Two equations see it: the force one compares the
+    accelerometer's instant with the rotor at that instant (an ESC latency that is not a whole
+    number of ESC samples falls between them: the chord's error acts like a latency of
+    Δ²/(8τ), several standard errors); the torque one compares the gyro's derivative D ω,
+    which is D applied to the integral of the torque, with D(∫u) — the rotor's response within
+    each sample aliases to the manoeuvre's frequencies when the controller, the IMU and the
+    ESC run at one rate (the twin), and biases c_τ/c_f or J by about a standard error. From the
+    identified first-order lag (τ, dead time) and the logged commands, u and ∫u are exact
+    between the switches (docs/identification.md#ripple); ``corrections`` gives, at stamps s,
+    u − chord and D(∫u) − chord, the chord through the model at the ESC stamps. Rotor speeds
+    are positive (u = w²)."""
+
+    def __init__(self, raw: _Raw, tau: float, dead_time: float) -> None:
+        assert raw.cmd_t is not None and raw.cmd_w is not None
+        self.tau = tau
+        self.t0 = raw.cmd_t + dead_time  # a command acts from here, in ESC stamps
+        self.cmd = raw.cmd_w
+        decay = np.exp(-np.diff(self.t0) / tau)
+        w = np.empty_like(self.cmd)
+        w[0] = _interp(self.t0[:1], raw.esc_t, raw.esc_w)[0]
+        for m in range(len(decay)):  # speed at each switch
+            w[m + 1] = self.cmd[m] + (w[m] - self.cmd[m]) * decay[m]
+        self.w = w
+        seg = self._integral(np.diff(self.t0)[:, None], w[:-1], self.cmd[:-1])
+        self.cum = np.concatenate((np.zeros((1, N_ROTORS)), np.cumsum(seg, axis=0)))
+        self.esc_t = raw.esc_t
+        self.esc_w = self._at(raw.esc_t)[2]  # the model at the ESC stamps
+
+    def _integral(self, sigma: Array, w0: Array, c: Array) -> Array:
+        """∫₀^σ w² of w = c + (w0 − c) e^(−s/τ)."""
+        e = np.exp(-sigma / self.tau)
+        d = w0 - c
+        return np.asarray(
+            c * c * sigma + 2 * c * d * self.tau * (1 - e) + d * d * 0.5 * self.tau * (1 - e * e)
+        )
+
+    def _at(self, s: Array) -> tuple[Array, Array, Array]:
+        """(∫u up to s, u, w) at stamps s (n,), each (n, 6)."""
+        m = np.clip(np.searchsorted(self.t0, s, side="right") - 1, 0, len(self.t0) - 1)
+        sigma = np.maximum(s - self.t0[m], 0.0)[:, None]
+        w0, c = self.w[m], self.cmd[m]
+        w = c + (w0 - c) * np.exp(-sigma / self.tau)
+        return self.cum[m] + self._integral(sigma, w0, c), w * w, w
+
+    def corrections(self, s: Array, dt: float) -> tuple[Array, Array]:
+        """(u − chord, D(∫u) − chord) at stamps s, D the fourth-order central difference of
+        step dt, the chord w² of the model's w interpolated between the ESC stamps."""
+        chord = _interp(s, self.esc_t, self.esc_w) ** 2
+        c = [self._at(s + k * dt)[0] for k in (-2, -1, 1, 2)]
+        derivative = (c[0] - 8 * c[1] + 8 * c[2] - c[3]) / (12 * dt)
+        return self._at(s)[1] - chord, np.asarray(derivative - chord)
 
 
-class _Model:
-    """Newton–Euler residuals for θ (THETA_NAMES), stacked over logs."""
+class _LogSignals:
+    """One log's Newton–Euler signals at any ESC latency (``identify_ne.Source``): the IMU and
+    motion-capture part once, the rotor inputs per latency (the last one kept)."""
 
-    def __init__(self, config: VehicleConfig) -> None:
-        self.mass = config.mass_kg
-        self.cf = config.cf
-        self.ratio = config.ctau_over_cf_m
-        self.inertia = np.asarray(config.inertia_kg_m2)
-        self.pos = rotor_positions(config)
-        self.axes = rotor_axes(config)
-        self.spin = spin_directions()
-        self.arm = np.cross(self.pos, self.axes)  # (6, 3) p_i × n_i
+    def __init__(
+        self, raw: _Raw, mass: float, pose_latency: float, ripple: _RotorRipple | None
+    ) -> None:
+        self.raw = raw
+        self.base = _base(raw, mass, pose_latency)
+        self.ripple = ripple
+        self._last: tuple[float, Fit] | None = None
 
-    def nominal_theta(self, drag: Sequence[float]) -> Array:
-        return np.array([*np.ones(6), 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, *drag])
-
-    def residuals(self, theta: Array, fit: _Fit) -> tuple[Array, Array]:
-        """Force [N] and torque [N·m] residuals, each (n, 3): model minus measurement."""
-        cf = self.cf * theta[:6]
-        ratio = self.ratio * theta[6]
-        com = 1e-3 * theta[7:10]
-        inertia = self.inertia * theta[10:13]
-        drag = theta[13:16]
-        thrust = fit.u * cf  # (n, 6) per-rotor thrust magnitude
-        force = thrust @ self.axes
-        lever = self.arm - np.cross(com, self.axes) + ratio * self.spin[:, None] * self.axes
-        torque = thrust @ lever
-        r_f = force - drag * fit.v_body * np.abs(fit.v_body) - self.mass * fit.acc
-        jw = inertia * fit.w
-        r_t = torque - (inertia * fit.dw + np.cross(fit.w, jw))
-        return r_f, r_t
-
-
-def _bartlett_cov(scores: Sequence[Array], hessian: Array) -> tuple[Array, int]:
-    """Newey–West sandwich H⁻¹ S H⁻¹ from per-log score series (n_k, p); Andrews bandwidth."""
-    p = hessian.shape[0]
-    stacked = np.concatenate(scores)
-    num = den = 0.0
-    for j in range(p):  # Andrews (1991) AR(1) plug-in for the Bartlett kernel
-        x = stacked[:, j]
-        if np.std(x) == 0 or len(x) < 3:
-            continue
-        rho = float(np.clip(np.corrcoef(x[:-1], x[1:])[0, 1], -0.97, 0.97))
-        s4 = float(np.var(x[1:] - rho * x[:-1])) ** 2
-        num += 4 * rho**2 * s4 / ((1 - rho) ** 6 * (1 + rho) ** 2)
-        den += s4 / (1 - rho) ** 4
-    alpha = num / den if den > 0 else 0.0
-    lags = max(4, math.ceil(1.1447 * (alpha * len(stacked)) ** (1 / 3)))
-    s = np.zeros((p, p))
-    for g in scores:
-        n = len(g)
-        s += g.T @ g
-        for lag in range(1, min(lags, n - 1) + 1):
-            gamma = g[lag:].T @ g[:-lag]
-            s += (1 - lag / (lags + 1)) * (gamma + gamma.T)
-    h_inv = np.linalg.pinv(hessian)
-    return h_inv @ s @ h_inv, lags
-
-
-@dataclass(frozen=True)
-class _NEResult:
-    theta: Array
-    cov: Array  # over the free parameters, in θ's scaled units
-    free: BoolArray
-    rms_f: float
-    rms_t: float
-    n: int
-
-
-def _fit_ne(
-    model: _Model,
-    fits: Sequence[_Fit],
-    theta0: Array,
-    free: BoolArray,
-    *,
-    start: Array | None = None,
-    weights: Array | None = None,
-    jackknife: bool = True,
-) -> _NEResult:
-    """Weighted nonlinear least squares over the free θ, then the interval covariance.
-
-    The covariance is the larger (per parameter) of the Newey–West HAC one and a delete-a-block
-    jackknife over ``JACKKNIFE_BLOCKS`` stretches of flight, which also sees misfit that changes
-    from manoeuvre to manoeuvre (the residuals' colour is not only short-range).
-    """
-    from scipy.optimize import least_squares
-
-    fixed_weights = weights is not None
-    w_now: Array = np.array([1.0, 1.0]) if weights is None else weights
-
-    def stacked(x: Array) -> Array:
-        theta = theta0.copy()
-        theta[free] = x
-        parts = []
-        for fit in fits:
-            r_f, r_t = model.residuals(theta, fit)
-            parts.append(np.concatenate((r_f / w_now[0], r_t / w_now[1]), axis=1).ravel())
-        return np.concatenate(parts)
-
-    x = (theta0 if start is None else start)[free]
-    for _ in range(1 if fixed_weights else 2):  # then each block weighted by its residual RMS
-        sol = least_squares(stacked, x, method="lm", x_scale="jac")
-        x = sol.x
-        theta = theta0.copy()
-        theta[free] = x
-        res = [model.residuals(theta, f) for f in fits]
-        rms_f = float(np.sqrt(np.mean(np.concatenate([r[0] for r in res]) ** 2)))
-        rms_t = float(np.sqrt(np.mean(np.concatenate([r[1] for r in res]) ** 2)))
-        if not fixed_weights:
-            w_now = np.array([max(rms_f, 1e-9), max(rms_t, 1e-12)])
-    jac = sol.jac
-    resid = sol.fun
-    scores = []
-    row = 0
-    for fit in fits:
-        m = 6 * len(fit.u)
-        jj = jac[row : row + m].reshape(len(fit.u), 6, -1)
-        rr = resid[row : row + m].reshape(len(fit.u), 6)
-        scores.append(np.einsum("nkp,nk->np", jj, rr))
-        row += m
-    cov, _ = _bartlett_cov(scores, jac.T @ jac)
-    theta = theta0.copy()
-    theta[free] = x
-    if jackknife:
-        jack = _jackknife_ne(model, fits, theta0, free, theta, w_now)
-        if jack is not None:
-            grow = np.sqrt(np.maximum(np.diag(jack) / np.maximum(np.diag(cov), 1e-300), 1.0))
-            cov = cov * np.outer(grow, grow)
-    return _NEResult(theta, cov, free.copy(), rms_f, rms_t, sum(len(f.u) for f in fits))
-
-
-JACKKNIFE_BLOCKS = 10
-
-
-def _blocks(n: int, k: int) -> list[slice]:
-    """``k`` contiguous stretches covering ``range(n)``."""
-    edges = np.linspace(0, n, k + 1).round().astype(int)
-    return [slice(int(a), int(b)) for a, b in itertools.pairwise(edges) if b > a]
-
-
-def _drop(fit: _Fit, part: slice) -> _Fit:
-    keep = np.ones(len(fit.u), dtype=bool)
-    keep[part] = False
-    return _Fit(
-        fit.u[keep], fit.acc[keep], fit.w[keep], fit.dw[keep], fit.v_body[keep],
-        fit.lateral_n, fit.n_full,
-    )  # fmt: skip
-
-
-def _jackknife_ne(
-    model: _Model, fits: Sequence[_Fit], theta0: Array, free: BoolArray, theta: Array,
-    weights: Array,
-) -> Array | None:  # fmt: skip
-    """Delete-a-block jackknife covariance of the free θ, scaled to a normal 95 % quantile."""
-    from scipy.stats import t as student
-
-    total = sum(len(f.u) for f in fits)
-    if total < 20 * JACKKNIFE_BLOCKS:
-        return None
-    estimates = []
-    for i, fit in enumerate(fits):
-        k = max(2, round(JACKKNIFE_BLOCKS * len(fit.u) / total))
-        for part in _blocks(len(fit.u), k):
-            reduced = [*fits[:i], _drop(fit, part), *fits[i + 1 :]]
-            est = _fit_ne(
-                model, reduced, theta0, free, start=theta, weights=weights, jackknife=False
-            )
-            estimates.append(est.theta[free])
-    b = len(estimates)
-    stack = np.array(estimates)
-    cov = (b - 1) * np.cov(stack.T, bias=True)  # (b−1)/b Σ (θ_i − θ̄)²
-    # The jackknife has b − 1 degrees of freedom: widen to the Student quantile.
-    ratio = float(student.ppf(0.975, b - 1)) / Z95
-    return np.atleast_2d(cov) * ratio**2
+    def __call__(self, latency: float) -> Fit:
+        if self._last is not None and self._last[0] == latency:
+            return self._last[1]
+        raw, base = self.raw, self.base
+        dt = 1.0 / base.rate_hz
+        w = _interp(raw.t + latency, raw.esc_t, raw.esc_w)
+        u_f = u_t = w * np.abs(w)
+        if self.ripple is not None:
+            at_instant, derivative = self.ripple.corrections(raw.t + latency, dt)
+            u_f, u_t = u_f + at_instant, u_t + derivative
+        # u(t + d) filtered is the filtered u shifted: its d-derivative is its time derivative.
+        u = _lowpass(u_f, base.rate_hz)
+        du = _derivative(u, dt)
+        if self.ripple is not None:
+            u_t = _lowpass(u_t, base.rate_hz)
+            du_t = _derivative(u_t, dt)
+        else:
+            u_t, du_t = u, du
+        i = base.idx
+        fit = replace(base.fit, u=u[i], du=du[i], u_torque=u_t[i], du_torque=du_t[i])
+        self._last = (latency, fit)
+        return fit
 
 
 def _parabola_min(grid: Array, cost: Array) -> float:
@@ -436,43 +347,43 @@ def _parabola_min(grid: Array, cost: Array) -> float:
     return float(grid[i] + 0.5 * h * (c0 - c2) / denom)
 
 
-def _scalar_interval(residual: Callable[[float], Array], x: float, h: float) -> tuple[float, Array]:
-    """Standard error of a one-parameter least-squares estimate ``x``; residuals at x.
-
-    ``residual(x)`` is (time, equations); the interval of ``_joint_cov`` (HAC or the
-    linearised delete-a-block jackknife, whichever is wider).
-    """
-    r = residual(x)
-    d = (residual(x + h) - residual(x - h)) / (2 * h)
-    if float(np.sum(d * d)) == 0:
-        return math.inf, r
-    cov, r = _joint_cov(lambda v: residual(float(v[0])), np.array([x]), np.array([h]))
-    return float(np.sqrt(max(cov[0, 0], 0.0))), r
-
-
 def _pose_latency(raw: _Raw) -> tuple[float, float, float]:
-    """Motion-capture latency vs the gyro [s], its standard error, and the rate excitation."""
+    """Motion-capture latency vs the gyro [s], its standard error, and the rate excitation
+    over the motion capture's rate noise (RMS of the body rate over RMS of the residual).
+
+    The body rate is differenced from the motion capture's attitude at its own rate and
+    low-passed like the gyro before it is shifted: shifting the raw attitude would interpolate
+    its noise, whose variance then depends on where between two samples the shift falls — a
+    ripple of the cost with the sample period that, where the vehicle hardly rotates (exp3),
+    outweighs the latency's own signal and pulls the estimate by milliseconds."""
+    from scipy.optimize import minimize_scalar
+
     from fahex_analysis.quaternion import quat_conjugate, quat_log, quat_multiply
 
     t = raw.t
     dt = float(np.median(np.diff(t)))
     gyro = _lowpass(raw.gyro, 1 / dt)
-    keep = _keep_mask(raw, t)[1:-1]
+    keep = _keep_mask(raw, t)
+    tp, q = raw.pose_t, raw.pose_q
+    rel = quat_multiply(quat_conjugate(q[:-2]), q[2:])
+    # Central difference: the body rate at the middle sample.
+    rate = _lowpass(quat_log(rel) / (tp[2:] - tp[:-2])[:, None], 1 / float(np.median(np.diff(tp))))
 
     def rate_residual(d: float) -> Array:
-        q = _interp(t + d, raw.pose_t, raw.pose_q)
-        q /= np.linalg.norm(q, axis=1, keepdims=True)
-        rel = quat_multiply(quat_conjugate(q[:-2]), q[2:])
-        w = _lowpass(quat_log(rel) / (2 * dt), 1 / dt)  # central: body rate at the middle sample
-        diff = w - gyro[1:-1]
-        diff = diff[keep]
+        diff = (_interp(t + d, tp[1:-1], rate) - gyro)[keep]
         return diff - diff.mean(axis=0)  # the gyro bias is a constant offset
 
-    cost = np.array([float(np.sum(rate_residual(d) ** 2)) for d in _POSE_GRID_S])
-    d = _parabola_min(_POSE_GRID_S, cost)
-    se, _ = _scalar_interval(rate_residual, d, 0.0005)
-    excitation = float(np.sqrt(np.mean(np.sum((gyro[1:-1][keep] - gyro.mean(0)) ** 2, axis=1))))
-    return d, se, excitation
+    def cost(d: float) -> float:
+        return float(np.sum(rate_residual(d) ** 2))
+
+    grid = _POSE_GRID_S
+    i = int(np.argmin([cost(float(d)) for d in grid]))
+    lo, hi = float(grid[max(i - 1, 0)]), float(grid[min(i + 1, len(grid) - 1)])
+    d = float(minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-7}).x)
+    se = scalar_se(rate_residual, d, 0.0005)
+    excitation = float(np.sqrt(np.mean(np.sum((gyro[keep] - gyro.mean(0)) ** 2, axis=1))))
+    noise = float(np.sqrt(np.mean(np.sum(rate_residual(d) ** 2, axis=1))))
+    return d, se, excitation / max(noise, 1e-12)
 
 
 @dataclass(frozen=True)
@@ -499,7 +410,10 @@ def _rotor_fit(raws: Sequence[_Raw]) -> _RotorFit | None:
     if not series:
         return None
 
-    skip = int(_CMD_GRID_TICKS[-1]) + 2  # samples before the longest delay has a command
+    # Samples before the longest dead time has a command; the recursion starts at the last of
+    # them from the measured speed (from the log's first sample, the start-up transient of a
+    # rotor whose earlier commands the log does not hold would bias τ and the dead time).
+    skip = int(_CMD_GRID_TICKS[-1]) + 2
     held = []
     for raw, _dt in series:
         assert raw.cmd_t is not None and raw.cmd_w is not None
@@ -518,9 +432,10 @@ def _rotor_fit(raws: Sequence[_Raw]) -> _RotorFit | None:
             x = np.concatenate((np.repeat(cmd[:1], whole + 1, axis=0), cmd))
             drive = a2 * (1 - a1) * x[: len(cmd)] + (1 - a2) * x[1 : len(cmd) + 1]
             meas = raw.esc_w
-            # y[k+1] = a y[k] + drive[k], starting on the first measured speed.
-            sim = lfilter([0.0, 1.0], [1.0, -a], drive, axis=0, zi=meas[0:1])[0]
-            parts.append((sim - meas)[skip:])
+            # y[k+1] = a y[k] + drive[k], starting on the measured speed at skip − 1.
+            zi = meas[skip - 1 : skip]
+            sim = lfilter([0.0, 1.0], [1.0, -a], drive[skip - 1 :], axis=0, zi=zi)[0]
+            parts.append((sim - meas[skip - 1 :])[1:])
         return np.concatenate(parts)
 
     def best_tau(lag: float) -> tuple[float, float]:
@@ -549,7 +464,7 @@ def _rotor_fit(raws: Sequence[_Raw]) -> _RotorFit | None:
         bounds=([0.002, 0.0], [1.0, float(grid[-1])]),
     )  # fmt: skip
     tau, lag = float(sol.x[0]), float(sol.x[1])
-    cov, r = _joint_cov(
+    cov, r = joint_cov(
         lambda x: residual(float(x[0]), float(x[1])), np.array([tau, lag]), np.array([1e-5, 0.01])
     )
     dt0 = series[0][1]
@@ -563,42 +478,6 @@ def _rotor_fit(raws: Sequence[_Raw]) -> _RotorFit | None:
     )  # fmt: skip
 
 
-def _joint_cov(residual: Callable[[Array], Array], x: Array, h: Array) -> tuple[Array, Array]:
-    """Covariance of a joint least-squares estimate ``x`` (p,), and the residuals at x.
-
-    ``residual(x)`` is (time, equations). Per parameter the larger of the HAC sandwich and a
-    linearised delete-a-block jackknife over ``JACKKNIFE_BLOCKS`` stretches (one Gauss–Newton
-    step from ``x`` without each stretch), the latter scaled to the Student quantile.
-    """
-    from scipy.stats import t as student
-
-    r = residual(x)
-    p = len(x)
-    d = np.stack(
-        [
-            (residual(x + h[j] * np.eye(p)[j]) - residual(x - h[j] * np.eye(p)[j])) / (2 * h[j])
-            for j in range(p)
-        ],
-        axis=-1,
-    )  # fmt: skip  (time, equations, p)
-    hessian = np.einsum("nkp,nkq->pq", d, d)
-    scores = np.einsum("nkp,nk->np", d, r)  # a time sample's score sums its equations
-    cov, _ = _bartlett_cov([scores], hessian)
-    if len(r) < 20 * JACKKNIFE_BLOCKS:
-        return cov, r
-    grad = scores.sum(axis=0)
-    estimates = []
-    for part in _blocks(len(r), JACKKNIFE_BLOCKS):
-        h_b = hessian - np.einsum("nkp,nkq->pq", d[part], d[part])
-        g_b = grad - scores[part].sum(axis=0)
-        estimates.append(x - np.linalg.solve(h_b, g_b))
-    b = len(estimates)
-    jack = (b - 1) * np.atleast_2d(np.cov(np.array(estimates).T, bias=True))
-    jack *= (float(student.ppf(0.975, b - 1)) / Z95) ** 2
-    grow = np.sqrt(np.maximum(np.diag(jack) / np.maximum(np.diag(cov), 1e-300), 1.0))
-    return cov * np.outer(grow, grow), r
-
-
 def _resolved(name: str, value: float, half: float) -> bool:
     """True when a 95 % half-width resolves the parameter (relative ones: to ``value``)."""
     kind, limit = RESOLUTION[name]
@@ -606,7 +485,7 @@ def _resolved(name: str, value: float, half: float) -> bool:
     return bool(np.isfinite(half) and half <= limit * max(scale, 1e-12))
 
 
-def _ne_why(name: str, fits: Sequence[_Fit], ok: bool, half: float, unit_scale: float) -> str:
+def _ne_why(name: str, fits: Sequence[Fit], ok: bool, half: float, unit_scale: float) -> str:
     """Why a Newton–Euler parameter is (not) identifiable, from what the logs excite."""
     dw = np.concatenate([f.dw for f in fits])
     v = np.concatenate([f.v_body for f in fits])
@@ -632,8 +511,6 @@ def _ne_why(name: str, fits: Sequence[_Fit], ok: bool, half: float, unit_scale: 
     return f"not identifiable: {what} (half-width {shown}); needs {need}; nominal kept"
 
 
-# Relative range assumed for c_τ/c_f when the inertia is identified instead (it cannot be both).
-K_PRIOR = 0.3
 _CONFOUNDED = (
     "the inertia was given as known (--known-inertia); c_τ/c_f was identified instead",
     "not separable from the inertia: with the tilted rotors the drag torque on each axis is "
@@ -642,96 +519,222 @@ _CONFOUNDED = (
 )
 
 
-def _confounding_widening(model: _Model, theta: Array, known_inertia: bool) -> Array:
-    """Relative interval widening of the inertia for the unidentified c_τ/c_f (K_PRIOR)."""
-    widen = np.zeros(len(THETA_NAMES))
-    if known_inertia:
-        return widen
-    # Per axis the torque scales as 1 + c_j k: c_x = c_y = tan α / L, c_z = 1 / (L tan α) (with
-    # the sign of the lever); J_j absorbs (1 + c_j k) / (1 + c_j k_nominal).
-    k = model.ratio * theta[THETA_NAMES.index("ctau_over_cf")]
-    lever = model.arm  # (6, 3)
-    drag = model.spin[:, None] * model.axes
-    for axis in range(3):
-        c_j = float(np.sum(drag[:, axis] * lever[:, axis]) / np.sum(lever[:, axis] ** 2))
-        factors = [(1 + c_j * k * (1 + s)) / (1 + c_j * k) for s in (-K_PRIOR, K_PRIOR)]
-        widen[THETA_NAMES.index(INERTIA_NAMES[axis])] = max(abs(f - 1) for f in factors)
-    return widen
+def ctau_range_declared(declaration: Path | None = None) -> tuple[float, float]:
+    """c_τ/c_f's physical range relative to nominal: the declared ``ctau_scale`` bounds
+    (``sim/calibrate.py::load_declaration``; by default the shipped
+    ``data/vehicle/unknowns.toml``), else ``CTAU_RANGE_DEFAULT``."""
+    from fahex_analysis.sim.calibrate import load_declaration
+
+    for u in load_declaration(None, declaration):
+        if u.name == "ctau_scale":
+            return (u.low, u.high)
+    return CTAU_RANGE_DEFAULT
 
 
-def _latency_coupling(
-    model: _Model,
-    raws: Sequence[_Raw],
-    esc_lat: Sequence[tuple[float, float]],
-    d_pose: Sequence[float],
-    res: _NEResult,
+def _with_latency(theta: Array, latency_s: float) -> Array:
+    out = theta.copy()
+    out[ne.LATENCY_INDEX] = latency_s / ne.LATENCY_UNIT_S
+    return out
+
+
+def _cost(model: ne.Model, sources: Sequence[_LogSignals], fit: ne.JointFit, d: float) -> float:
+    """The weighted Newton–Euler cost of ``fit``'s θ with the rotor inputs at latency ``d``."""
+    scale = np.repeat(fit.weights, 3)
+    return sum(float(np.sum((model.residuals(fit.theta, s(d)) / scale) ** 2)) for s in sources)
+
+
+def _initial_theta(
+    model: ne.Model, sources: Sequence[_LogSignals], theta0: Array, free: BoolArray
+) -> Array:
+    """A start for the joint fit: θ at zero ESC latency, then twice the latency that minimises
+    the residual over ``_ESC_GRID_S`` with θ held and θ refitted there (a coarse alternation;
+    the joint fit then removes what it leaves of their coupling)."""
+    fixed = free.copy()
+    fixed[ne.LATENCY_INDEX] = False
+    fit = ne.solve(model, sources, theta0, fixed)
+    for _ in range(2):
+        costs = [_cost(model, sources, fit, float(d)) for d in _ESC_GRID_S]
+        d = _parabola_min(_ESC_GRID_S, np.array(costs))
+        fit = ne.solve(model, sources, _with_latency(theta0, d), fixed, start=fit.theta)
+    return fit.theta
+
+
+def _resolved_fit(
+    model: ne.Model,
+    sources: Sequence[_LogSignals],
+    theta0: Array,
+    free: BoolArray,
+    scale: Array,
+) -> tuple[ne.JointFit, Array, BoolArray]:
+    """The joint fit over what the logs resolve, the standard errors of every θ (∞ for the
+    fixed) and which θ are resolved (their half-width within ``RESOLUTION``).
+
+    An unresolved parameter the logs leave consistent with its nominal value (within its own
+    95 % interval: drag in hover) is fixed there and the rest refitted, until nothing changes.
+    One the logs place away from nominal (a CoM offset of 22 mm known to ±1 mm) stays free:
+    fixed at nominal it would bias every other parameter by far more than its interval."""
+    start = _initial_theta(model, sources, theta0, free)
+    while True:
+        res = ne.solve(model, sources, theta0, free, start=start)
+        se = np.full(len(THETA_NAMES), np.inf)
+        se[free] = np.sqrt(np.clip(np.diag(res.cov), 0, None))
+        resolved = np.array(
+            [
+                bool(free[j]) and _resolved(n, theta0[j] * scale[j], Z95 * se[j] * scale[j])
+                for j, n in enumerate(THETA_NAMES)
+            ]
+        )
+        nominal_fits = np.abs(res.theta - theta0) <= Z95 * se
+        fix = free & ~resolved & nominal_fits
+        if not fix.any() or not resolved.any():
+            return res, se, resolved
+        free, start = free & ~fix, res.theta
+
+
+def _ctau_hull(
+    model: ne.Model,
+    sources: Sequence[_LogSignals],
+    theta0: Array,
+    res: ne.JointFit,
     se: Array,
-) -> tuple[Array, list[tuple[float, float]]]:
-    """Marginal standard errors of θ and of each log's ESC latency, which are fitted in turn.
+    ctau_range: tuple[float, float],
+) -> tuple[Array, Array]:
+    """95 % bounds of θ (θ's units) over c_τ/c_f anywhere in ``ctau_range`` × nominal.
 
-    Each is estimated with the other held at its estimate, so each interval alone is the
-    conditional one. With the Gauss–Newton Hessian blocks of (θ, d) the latency's variance is
-    the conditional one over 1 − ρ² (ρ² = H_dθ H_θθ⁻¹ H_θd / H_dd), and θ gains
-    b bᵀ var(d) with b = dθ/dd = −H_θθ⁻¹ H_θd (docs/identification.md#intervals).
+    When c_τ/c_f is not identified it is held at nominal, and what it is confounded with
+    (the inertia, and through the torque balance the CoM offset) is biased by however far the
+    vehicle's c_τ/c_f is from nominal. That bias is computed, not assumed: the fit is repeated
+    at both ends of the declared range, and the interval is the hull of the three intervals.
     """
-    free = res.free
-    w = np.array([max(res.rms_f, 1e-9), max(res.rms_t, 1e-12)])
-
-    def stacked(theta: Array, fit: _Fit) -> Array:
-        r_f, r_t = model.residuals(theta, fit)
-        return np.concatenate((r_f / w[0], r_t / w[1]), axis=1).ravel()
-
-    h_theta = 1e-4
-    blocks = []
-    for raw, (d, _), dp in zip(raws, esc_lat, d_pose, strict=True):
-        base = _base(raw, model.mass, dp)
-        fit = _signals(raw, model.mass, d, dp, base)
-        cols = []
-        for j in np.flatnonzero(free):
-            step = np.zeros(len(THETA_NAMES))
-            step[j] = h_theta
-            cols.append((stacked(res.theta + step, fit) - stacked(res.theta - step, fit)) / 2e-4)
-        jac = np.stack(cols, axis=1)
-        h_d = 2.5e-4
-        g = (
-            stacked(res.theta, _signals(raw, model.mass, d + h_d, dp, base))
-            - stacked(res.theta, _signals(raw, model.mass, d - h_d, dp, base))
-        ) / (2 * h_d)
-        blocks.append((jac, g))
-    h_tt = sum(jac.T @ jac for jac, _ in blocks)
-    h_inv = np.linalg.pinv(h_tt)
-    se_out = se.copy()
-    extra = np.zeros((int(free.sum()), int(free.sum())))
-    out = []
-    for (jac, g), (d, d_se) in zip(blocks, esc_lat, strict=True):
-        h_td = jac.T @ g
-        h_dd = float(g @ g)
-        if not (np.isfinite(d_se) and h_dd > 0):
-            out.append((d, d_se))
-            continue
-        rho2 = float(np.clip(h_td @ h_inv @ h_td / h_dd, 0.0, 0.99))
-        var_d = d_se**2 / (1 - rho2)
-        b = -h_inv @ h_td
-        extra += np.outer(b, b) * var_d
-        out.append((d, math.sqrt(var_d)))
-    se_out[free] = np.sqrt(se[free] ** 2 + np.diag(extra))
-    return se_out, out
+    low = res.theta - Z95 * se
+    high = res.theta + Z95 * se
+    for k in ctau_range:
+        at_k = theta0.copy()
+        at_k[ne.K_INDEX] = k
+        start = res.theta.copy()
+        start[ne.K_INDEX] = k
+        fit = ne.solve(model, sources, at_k, res.free, start=start, weights=res.weights)
+        half = Z95 * np.sqrt(np.clip(np.diag(fit.cov), 0, None))
+        low[res.free] = np.minimum(low[res.free], fit.theta[res.free] - half)
+        high[res.free] = np.maximum(high[res.free], fit.theta[res.free] + half)
+    return low, high
 
 
-def _esc_latency(model: _Model, raw: _Raw, theta: Array, d_pose: float) -> tuple[float, float]:
-    """ESC latency [s] minimising the Newton–Euler residual at ``theta``, and its HAC SE."""
-    base = _base(raw, model.mass, d_pose)
-    r_f0, r_t0 = model.residuals(theta, _signals(raw, model.mass, 0.0, d_pose, base))
-    s_f, s_t = float(np.mean(r_f0**2)), float(np.mean(r_t0**2))
+def _ne_parameters(
+    res: ne.JointFit,
+    se: Array,
+    resolved: BoolArray,
+    bounds: tuple[Array, Array],
+    forced: BoolArray,
+    scale: Array,
+    nominal: dict[str, float],
+    ctau_range: tuple[float, float] | None,
+) -> dict[str, IdentifiedParameter]:
+    """The Newton–Euler parameters (and the ESC latency) as identified or not, and why."""
+    params: dict[str, IdentifiedParameter] = {}
+    fits = res.fits
+    for j, name in enumerate(THETA_NAMES):
+        half = float(Z95 * se[j] * scale[j])
+        unit = 1e3 if name in COM_NAMES or name == "latency_esc" else 1.0
+        if resolved[j]:
+            value = float(res.theta[j] * scale[j])
+            low, high = float(bounds[0][j] * scale[j]), float(bounds[1][j] * scale[j])
+            if name == "latency_esc":
+                why = (
+                    "identified: Newton–Euler residual, jointly with the model; "
+                    f"95 % half-width ±{half * 1e3:.3g} ms"
+                )
+            else:
+                why = _ne_why(name, fits, True, half, unit)
+            if ctau_range is not None and (
+                value - low > half * 1.001 or high - value > half * 1.001
+            ):
+                why += (
+                    f" (interval {low * unit:.4g}…{high * unit:.4g} covers c_τ/c_f anywhere in "
+                    f"×{ctau_range[0]:g}–{ctau_range[1]:g} of nominal, its declared range, "
+                    "which the logs cannot separate from it)"
+                )
+            params[name] = IdentifiedParameter(
+                name, value, low, high, nominal[name], True, why, UNITS[name]
+            )
+        elif forced[j]:
+            params[name] = _unidentified(name, nominal, _CONFOUNDED[name in INERTIA_NAMES])
+        elif name == "latency_esc":
+            params[name] = _unidentified(
+                name, nominal, f"Newton–Euler residual: half-width ±{half * 1e3:.3g} ms is too wide"
+            )
+        else:
+            why = _ne_why(name, fits, False, half, unit)
+            if res.free[j]:
+                why += " (fitted with the rest all the same: the logs place it away from nominal)"
+            params[name] = IdentifiedParameter(
+                name, nominal[name], math.nan, math.nan, nominal[name], False, why, UNITS[name]
+            )
+    return params
 
-    def shifted(x: float) -> Array:
-        r_f, r_t = model.residuals(theta, _signals(raw, model.mass, x, d_pose, base))
-        return np.concatenate((r_f / math.sqrt(s_f), r_t / math.sqrt(s_t)), axis=1)
 
-    cost = np.array([float(np.sum(shifted(float(d)) ** 2)) for d in _ESC_GRID_S])
-    d_esc = _parabola_min(_ESC_GRID_S, cost)
-    se, _ = _scalar_interval(shifted, d_esc, 0.0005)
-    return d_esc, se
+def _pose_parameter(
+    estimates: Sequence[tuple[float, float, float]], nominal: dict[str, float]
+) -> tuple[IdentifiedParameter, float]:
+    """The motion-capture latency pooled over the logs that rotate enough to show it, and the
+    latency the Newton–Euler signals are aligned at.
+
+    The controller feeds the motion capture's noise back into the vehicle's rotation, and the
+    zero-phase filter lets the shift see that noise before it acted: a bias that grows as the
+    rotation's RMS over the rate noise's falls (in the twin: 3 ms at 1.5, 0.6 ms at 4, below a
+    standard error from 20 up; docs/identification.md#latency). Logs under ``POSE_MIN_SNR``
+    are left out. When none is left the latency is not identifiable, and the signals are
+    aligned at the best log's estimate (better than none: it is milliseconds off, not ten)."""
+    usable = [(d, s) for d, s, snr in estimates if snr >= POSE_MIN_SNR]
+    how = "pose-derived rate vs gyro"
+    if not usable:
+        best = max(estimates, key=lambda e: e[2])
+        why = (
+            f"{how}: no log rotates enough against the motion capture's noise (best "
+            f"{best[2]:.3g}, needs {POSE_MIN_SNR:g}); the noise the controller feeds back "
+            "biases the shift; needs attitude manoeuvres (e.g. exp1's steps)"
+        )
+        return _unidentified("latency_pose", nominal, why), best[0]
+    if len(usable) < len(estimates):
+        how += f" ({len(usable)} of {len(estimates)} logs rotate enough against the noise)"
+    weights = np.array([1 / s**2 if np.isfinite(s) and s > 0 else 0.0 for _, s in usable])
+    values = np.array([d for d, _ in usable])
+    align = float(values @ weights / weights.sum()) if weights.sum() > 0 else float(values.mean())
+    return _pooled("latency_pose", usable, nominal, how), align
+
+
+def _ripple(raw: _Raw, rotor: _RotorFit | None) -> _RotorRipple | None:
+    """The log's rotor ripple from the identified lag (None without commands or a lag)."""
+    if rotor is None or raw.cmd_t is None or not (math.isfinite(rotor.tau) and rotor.tau > 0):
+        return None
+    return _RotorRipple(raw, rotor.tau, rotor.dead_time)
+
+
+def _rotor_parameters(
+    rotor: _RotorFit | None, nominal: dict[str, float]
+) -> tuple[dict[str, IdentifiedParameter], float]:
+    """The rotor time constant and the command dead time, and the rotor fit's residual RMS."""
+    if rotor is None:
+        why = "no controller table (commanded rotor speeds) in the logs"
+        return {
+            n: _unidentified(n, nominal, why) for n in ("motor_time_constant", "command_dead_time")
+        }, math.nan
+    params = {}
+    for name, value, sd in (
+        ("motor_time_constant", rotor.tau, rotor.tau_se),
+        ("command_dead_time", rotor.dead_time, rotor.dead_se),
+    ):
+        half = Z95 * sd
+        what = f"commanded speed changes RMS {rotor.excitation:.3g} rad/s per tick"
+        params[name] = (
+            IdentifiedParameter(
+                name, value, value - half, value + half, nominal[name], True,
+                f"identified: {what}; 95 % half-width ±{half:.3g} s", UNITS[name],
+            )
+            if _resolved(name, value, half)
+            else _unidentified(name, nominal, f"{what}: half-width ±{half:.3g} s is too wide")
+        )  # fmt: skip
+    return params, rotor.rms
 
 
 def identify(
@@ -739,12 +742,16 @@ def identify(
     config: VehicleConfig,
     *,
     known_inertia: bool = False,
+    ctau_range: tuple[float, float] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> Identification:
     """Identify the vehicle from ``logs`` (one joint fit); nominal values from ``config``.
 
     ``known_inertia``: the config's inertia is the vehicle's (weighed, CAD, pendulum); then
-    c_τ/c_f is identified instead of the inertia (the two are confounded).
+    c_τ/c_f is identified instead of the inertia (the two are confounded). Otherwise c_τ/c_f is
+    held at nominal and the intervals of what it biases cover it anywhere in ``ctau_range``
+    (relative to nominal; default: the declared bounds of ``ctau_scale``,
+    ``ctau_range_declared``).
 
     The mass is taken as weighed (``config``); c_f, c_τ/c_f, CoM offset [m, true − nominal CoM,
     body axes], inertia diagonal [kg m²], drag [N/(m/s)²], rotor time constant [s], latencies
@@ -755,117 +762,38 @@ def identify(
     say = progress or (lambda _msg: None)
     raws = [_raw(log) for log in logs]
     nominal = nominal_values(config)
-    model = _Model(config)
+    model = ne.Model(config)
     theta0 = model.nominal_theta(config.plant.drag_coefficient)
-    params: dict[str, IdentifiedParameter] = {}
-
-    # Motion-capture latency: the pose-derived body rate against the gyro.
-    pose_lat = [_pose_latency(raw) for raw in raws]
-    d_pose = [p[0] for p in pose_lat]
-
-    # c_τ/c_f and the inertia are confounded (docs/identification.md#confounding): fit one.
-    free = np.ones(len(THETA_NAMES), dtype=bool)
-    k_index = THETA_NAMES.index("ctau_over_cf")
-    j_slice = slice(THETA_NAMES.index(INERTIA_NAMES[0]), THETA_NAMES.index(INERTIA_NAMES[2]) + 1)
-    if known_inertia:
-        free[j_slice] = False
-    else:
-        free[k_index] = False
-    forced = ~free
-
-    # ESC latency: the Newton–Euler residual over a grid of shifts, per log, alternating with
-    # the parameters (a fit at the wrong shift would pull the shift towards it).
-    esc_lat: list[tuple[float, float]] = []
-    for raw, dp in zip(raws, d_pose, strict=True):
-        say(f"{raw.label}: ESC latency")
-        d_esc, d_se = 0.0, math.inf
-        for _ in range(2):
-            fit = _signals(raw, model.mass, d_esc, dp)
-            base = _fit_ne(model, [fit], theta0, free, jackknife=False).theta
-            d_esc, d_se = _esc_latency(model, raw, base, dp)
-        esc_lat.append((d_esc, d_se))
-
-    say("Newton–Euler fit")
-    fits = [
-        _signals(raw, model.mass, de, dp)
-        for raw, (de, _), dp in zip(raws, esc_lat, d_pose, strict=True)
-    ]
-    scale = _theta_scales(config)
-    while True:  # drop what the logs do not resolve, refit the rest, until nothing changes
-        res = _fit_ne(model, fits, theta0, free)
-        se = np.full(len(THETA_NAMES), np.inf)
-        se[free] = np.sqrt(np.clip(np.diag(res.cov), 0, None))
-        ok = np.array(
-            [
-                bool(free[j]) and _resolved(n, theta0[j] * scale[j], Z95 * se[j] * scale[j])
-                for j, n in enumerate(THETA_NAMES)
-            ]
-        )
-        if np.array_equal(ok, free) or not ok.any():
-            free = ok
-            break
-        free = ok
-    theta = res.theta
-    if res.free.any():
-        se, esc_lat = _latency_coupling(model, raws, esc_lat, d_pose, res, se)
-    widen = _confounding_widening(model, theta, known_inertia)
-    for j, name in enumerate(THETA_NAMES):
-        half = float(Z95 * se[j] * scale[j])
-        if free[j]:
-            value = float(theta[j] * scale[j])
-            extra = float(widen[j] * value)
-            low, high = value - half - extra, value + half + extra
-            why = _ne_why(name, fits, True, half + extra, 1e3 if name in COM_NAMES else 1.0)
-            if extra > 0:
-                why += (
-                    f" (widened by ±{extra:.3g} for c_τ/c_f within ±{K_PRIOR:.0%} of nominal, "
-                    "which the logs cannot separate from it)"
-                )
-            params[name] = IdentifiedParameter(
-                name, value, low, high, nominal[name], True, why, UNITS[name]
-            )
-        elif forced[j]:
-            params[name] = _unidentified(name, nominal, _CONFOUNDED[name in INERTIA_NAMES])
-        else:
-            why = _ne_why(name, fits, False, half, 1e3 if name in COM_NAMES else 1.0)
-            params[name] = IdentifiedParameter(
-                name, nominal[name], math.nan, math.nan, nominal[name], False, why, UNITS[name]
-            )
 
     say("rotor time constant")
     rotor = _rotor_fit(raws)
-    if rotor is None:
-        params["motor_time_constant"] = _unidentified(
-            "motor_time_constant",
-            nominal,
-            "no controller table (commanded rotor speeds) in the logs",
-        )
-        params["command_dead_time"] = _unidentified(
-            "command_dead_time", nominal, "no controller table (commanded rotor speeds) in the logs"
-        )
-        rotor_rms = math.nan
-    else:
-        rotor_rms = rotor.rms
-        for name, value, sd in (
-            ("motor_time_constant", rotor.tau, rotor.tau_se),
-            ("command_dead_time", rotor.dead_time, rotor.dead_se),
-        ):
-            half = Z95 * sd
-            resolved = _resolved(name, value, half)
-            what = f"commanded speed changes RMS {rotor.excitation:.3g} rad/s per tick"
-            params[name] = (
-                IdentifiedParameter(
-                    name, value, value - half, value + half, nominal[name], True,
-                    f"identified: {what}; 95 % half-width ±{half:.3g} s", UNITS[name],
-                )
-                if resolved
-                else _unidentified(name, nominal, f"{what}: half-width ±{half:.3g} s is too wide")
-            )  # fmt: skip
+    rotor_params, rotor_rms = _rotor_parameters(rotor, nominal)
+    # Motion-capture latency: the pose-derived body rate against the gyro.
+    say("motion-capture latency")
+    # A latency is a property of the setup: every log's signals are aligned at the pooled one.
+    pose, d_pose = _pose_parameter([_pose_latency(raw) for raw in raws], nominal)
+    sources = [_LogSignals(raw, model.mass, d_pose, _ripple(raw, rotor)) for raw in raws]
 
-    params["latency_esc"] = _pooled("latency_esc", esc_lat, nominal, "Newton–Euler torque residual")
-    params["latency_pose"] = _pooled(
-        "latency_pose", [(d, s) for d, s, _ in pose_lat], nominal, "pose-derived rate vs gyro"
-    )
+    # c_τ/c_f and the inertia are confounded (docs/identification.md#confounding): fit one.
+    free = np.ones(len(THETA_NAMES), dtype=bool)
+    if known_inertia:
+        free[ne.INERTIA_SLICE] = False
+    else:
+        free[ne.K_INDEX] = False
+    forced = ~free
+
+    say("Newton–Euler fit with the ESC latency")
+    scale = _theta_scales(config)
+    res, se, resolved = _resolved_fit(model, sources, theta0, free, scale)
+    bounds = (res.theta - Z95 * se, res.theta + Z95 * se)
+    k_range = None
+    if not known_inertia and res.free.any():
+        say("c_τ/c_f over its declared range")
+        k_range = ctau_range_declared() if ctau_range is None else ctau_range
+        bounds = _ctau_hull(model, sources, theta0, res, se, k_range)
+    params = _ne_parameters(res, se, resolved, bounds, forced, scale, nominal, k_range)
+    params.update(rotor_params)
+    params["latency_pose"] = pose
     excluded = sum(
         max(0.0, min(b, raw.t[-1]) - max(a, raw.t[0])) for raw in raws for a, b in raw.windows
     )
@@ -879,9 +807,10 @@ def identify(
         excluded_s=float(excluded),
         mass_kg=model.mass,
         method=(
-            f"Newton-Euler weighted least squares, {LOWPASS_HZ:g} Hz zero-phase low-pass, "
-            f"{FIT_RATE_HZ:g} Hz samples; 95 % intervals: Newey-West HAC "
-            "(Bartlett, Andrews bandwidth)"
+            f"Newton-Euler weighted least squares jointly with the ESC latency, {LOWPASS_HZ:g} Hz "
+            f"zero-phase low-pass, {FIT_RATE_HZ:g} Hz samples; 95 % intervals: per parameter the "
+            "larger of Newey-West HAC (Bartlett, Andrews bandwidth) and a delete-a-block jackknife"
+            + ("" if k_range is None else "; c_tau/c_f's declared range profiled")
         ),
     )
 
@@ -899,6 +828,7 @@ def _theta_scales(config: VehicleConfig) -> Array:
             1.0,
             1.0,
             1.0,
+            ne.LATENCY_UNIT_S,
         ]
     )
 

@@ -1,5 +1,7 @@
 """fahex-identify: the twin flown with a non-default plant is identified within the issue's
-tolerances; what a log cannot identify is said; the TOML flies and replays; bad input exits 2."""
+tolerances; what a log cannot identify is said; the TOML flies and replays; bad input exits 2.
+Plants are drawn within the declared bounds (``sim/plant_draw.py``); a noise-free twin flight is
+identified exactly, so none of the twin's discrete-time effects is left to bias the intervals."""
 
 from __future__ import annotations
 
@@ -10,35 +12,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import FlightLog, Provenance
+from fahex_analysis.sim.calibrate import load_declaration
 from fahex_analysis.sim.campaign import write_result
-from fahex_analysis.sim.params import load_sim_params
+from fahex_analysis.sim.plant_draw import DrawnPlant, draw_plant, load_spread
 from fahex_analysis.sim.records import SimResult
 from fahex_analysis.sim.runner import simulate_batch
 from fahex_analysis.sim.scenario import make_spec
-from fahex_analysis.vehicle import PlantDeviation, VehicleConfig, load_vehicle_config
+from fahex_analysis.vehicle import load_vehicle_config
+
+# Seeds of drawn plants GEO flies (at the declared bounds' edges some diverge; the study
+# benchmarks/identify_study.py redraws those).
+SEED = 1003  # c_f ≈ 0.76 of nominal, CoM (19, 8, −27) mm, ESC 5 ms late: between two samples
+# A hover whose start (the initial attitude offset settling) hardly accelerates the attitude;
+# a livelier one (1005: 0.36 rad/s² RMS) identifies the inertia, and its intervals cover it.
+HOVER_SEED = 1002
 
 
-def drawn_plant(seed: int) -> VehicleConfig:
-    """The shipped config with a seeded plant drawn within plausible bounds (not the default)."""
-    config = load_vehicle_config()
-    rng = np.random.default_rng(seed)
-    plant = PlantDeviation(
-        cf_scale=tuple(float(v) for v in rng.uniform(0.85, 1.02, 6)),
-        ctau_scale=float(rng.uniform(0.9, 1.25)),
-        mass_scale=1.0,
-        inertia_scale=tuple(float(v) for v in rng.uniform(0.9, 1.2, 3)),  # type: ignore[arg-type]
-        com_offset_m=tuple(float(v) for v in rng.uniform(-1, 1, 3) * [0.006, 0.006, 0.012]),  # type: ignore[arg-type]
-        drag_coefficient=(0.25, 0.25, 0.35),
-    )
-    return dataclasses.replace(
-        config, plant=plant, motor_time_constant_s=float(rng.uniform(0.035, 0.07))
-    )
-
-
-def _fly(config: VehicleConfig, experiment: str, condition: str, scale: float) -> SimResult:
+def _fly(plant: DrawnPlant, experiment: str, condition: str, scale: float) -> SimResult:
     spec = make_spec(experiment, "geo", condition, 1, duration_scale=scale)
-    return simulate_batch([spec], config, load_sim_params())[0]
+    return simulate_batch([spec], plant.config, plant.sim)[0]
 
 
 def _log(result: SimResult) -> FlightLog:
@@ -49,21 +43,55 @@ def _log(result: SimResult) -> FlightLog:
     )
 
 
+def test_drawn_plants_lie_within_the_declared_bounds() -> None:
+    nominal = load_vehicle_config()
+    bounds = {u.name: (u.low, u.high) for u in load_declaration(None)}
+    spread = load_spread()
+    for seed in range(1000, 1010):
+        plant = draw_plant(seed)
+        dev = plant.config.plant
+        assert dev != nominal.plant and plant == draw_plant(seed)  # not the default; seeded
+        cf = np.asarray(dev.cf_scale)
+        assert bounds["cf_scale"][0] <= cf.mean() <= bounds["cf_scale"][1]
+        low, high = spread["cf_scale"]
+        assert cf.max() / cf.min() <= high / low  # per rotor around the common factor
+        j = np.asarray(dev.inertia_scale)
+        assert bounds["inertia_scale"][0] <= j.mean() <= bounds["inertia_scale"][1]
+        assert bounds["ctau_scale"][0] <= dev.ctau_scale <= bounds["ctau_scale"][1]
+        for axis, value in zip("xyz", dev.com_offset_m, strict=True):
+            assert bounds[f"com_offset_{axis}"][0] <= value <= bounds[f"com_offset_{axis}"][1]
+        tau = plant.config.motor_time_constant_s
+        assert bounds["motor_time_constant"][0] <= tau <= bounds["motor_time_constant"][1]
+        assert isinstance(plant.sim.esc_delay_ms, int)
+        assert bounds["esc_delay_ms"][0] <= plant.sim.esc_delay_ms <= bounds["esc_delay_ms"][1]
+        assert dev.mass_scale == 1.0 and dev.drag_coefficient == nominal.plant.drag_coefficient
+
+
+def test_a_bad_spread_declaration_is_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "declared.toml"
+    bad.write_text("[calibration.unknowns.cf_scale]\nbounds = [0.8, 1.0]\n"
+                   "[spread.cf_scale]\nbounds = [1.1, 1.2]\n")  # fmt: skip
+    with pytest.raises(ConfigError, match=r"\[spread.cf_scale\]: needs bounds") as err:
+        draw_plant(1, declaration=bad)
+    assert "\n" not in str(err.value)
+
+
 @pytest.fixture(scope="module")
-def flown() -> tuple[VehicleConfig, SimResult]:
-    truth = drawn_plant(3)
+def flown() -> tuple[DrawnPlant, SimResult]:
+    truth = draw_plant(SEED)
     return truth, _fly(truth, "exp1", "nominal", 0.2)
 
 
 @pytest.fixture(scope="module")
-def identified(flown: tuple[VehicleConfig, SimResult]):  # type: ignore[no-untyped-def]
+def identified(flown: tuple[DrawnPlant, SimResult]):  # type: ignore[no-untyped-def]
     from fahex_analysis.replay.identify import identify
 
     return identify([_log(flown[1])], load_vehicle_config())
 
 
 def test_identifies_a_non_default_plant_within_tolerance(flown, identified) -> None:  # type: ignore[no-untyped-def]
-    truth, _ = flown
+    drawn, _ = flown
+    truth = drawn.config
     nominal = load_vehicle_config()
     cf_true = nominal.cf * np.asarray(truth.plant.cf_scale)
     for i in range(6):
@@ -83,9 +111,55 @@ def test_identifies_a_non_default_plant_within_tolerance(flown, identified) -> N
     tau = identified["motor_time_constant"]
     assert tau.identifiable
     assert abs(tau.value / truth.motor_time_constant_s - 1) < 0.10
-    assert abs(identified["latency_pose"].value - 0.004) < 0.001
-    assert abs(identified["latency_esc"].value - 0.002) < 0.001
+    for name, true in (
+        ("latency_pose", drawn.sim.vicon_latency_ms * 1e-3),
+        ("latency_esc", drawn.sim.esc_delay_ms * 1e-3),
+    ):
+        assert abs(identified[name].value - true) < 0.001
+        assert identified[name].covers(true), identified[name]
     assert identified.residual_rms_force_n < 0.05
+
+
+# Every noise source of the twin off (the ESC's resolution to a millionth of an rpm).
+QUIET = {
+    "imu_accel_noise_density": 0.0, "imu_gyro_noise_density": 0.0, "imu_accel_bias_sigma": 0.0,
+    "imu_gyro_bias_sigma": 0.0, "imu_accel_bias_walk": 0.0, "imu_gyro_bias_walk": 0.0,
+    "vibration_accel": 0.0, "vibration_gyro": 0.0, "esc_rpm_quantum": 1e-6,
+    "vicon_position_sigma": 0.0, "vicon_attitude_sigma": 0.0,
+}  # fmt: skip
+
+
+def test_a_noise_free_flight_is_identified_exactly() -> None:
+    """Without noise what is left is the method's own error. Each of the twin's discrete-time
+    effects the identification models left a bias of one to several standard errors: the rotor's
+    ripple between ESC samples (c_τ/c_f 5e-4 off), an ESC latency between two samples (20 µs),
+    np.gradient's attenuation (c_τ/c_f 2e-3), the rotor fit's start-up transient (τ 1 %)."""
+    from fahex_analysis.replay.identify import identify
+
+    drawn = draw_plant(SEED)
+    quiet = dataclasses.replace(drawn, sim=dataclasses.replace(drawn.sim, **QUIET))
+    nominal = load_vehicle_config()
+    dev = drawn.config.plant
+    j_true = tuple(np.asarray(nominal.inertia_kg_m2) * np.asarray(dev.inertia_scale))
+    given = dataclasses.replace(nominal, inertia_kg_m2=j_true)  # type: ignore[arg-type]
+    res = identify([_log(_fly(quiet, "exp1", "nominal", 0.2))], given, known_inertia=True)
+    relative = {
+        **{f"cf_{i + 1}": nominal.cf * s for i, s in enumerate(dev.cf_scale)},
+        "ctau_over_cf": nominal.ctau_over_cf_m * dev.ctau_scale,
+        "motor_time_constant": drawn.config.motor_time_constant_s,
+    }
+    for name, true in relative.items():
+        assert abs(res[name].value / true - 1) < 2e-5, (name, res[name].value / true - 1)
+    absolute = {  # (truth, bound): CoM 10 µm (the tolerance is 1.5 mm), latencies 1 µs
+        **{
+            n: (c, 1e-5) for n, c in zip(("com_x", "com_y", "com_z"), dev.com_offset_m, strict=True)
+        },
+        "latency_esc": (drawn.sim.esc_delay_ms * 1e-3, 1e-6),
+        "latency_pose": (drawn.sim.vicon_latency_ms * 1e-3, 1e-6),
+        "command_dead_time": (drawn.sim.esc_delay_ms * 1e-3 + 1e-3, 1e-6),  # + the physics step
+    }
+    for name, (true, bound) in absolute.items():
+        assert abs(res[name].value - true) < bound, (name, res[name].value - true)
 
 
 def test_says_what_the_log_cannot_identify(identified) -> None:  # type: ignore[no-untyped-def]
@@ -103,7 +177,8 @@ def test_says_what_the_log_cannot_identify(identified) -> None:  # type: ignore[
 def test_known_inertia_identifies_ctau_over_cf(flown) -> None:  # type: ignore[no-untyped-def]
     from fahex_analysis.replay.identify import identify
 
-    truth, result = flown
+    drawn, result = flown
+    truth = drawn.config
     nominal = load_vehicle_config()
     j_true = tuple(np.asarray(nominal.inertia_kg_m2) * np.asarray(truth.plant.inertia_scale))
     given = dataclasses.replace(nominal, inertia_kg_m2=j_true)  # type: ignore[arg-type]
@@ -117,7 +192,7 @@ def test_known_inertia_identifies_ctau_over_cf(flown) -> None:  # type: ignore[n
 def test_hover_only_log_leaves_inertia_nominal() -> None:
     from fahex_analysis.replay.identify import identify
 
-    result = _fly(drawn_plant(5), "exp4", "500hz", 0.1)
+    result = _fly(draw_plant(HOVER_SEED), "exp4", "500hz", 0.1)
     res = identify([_log(result)], load_vehicle_config())
     for name in ("inertia_xx", "inertia_yy"):
         p = res[name]

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_identify import drawn_plant
 
 from fahex_analysis.control.params import default_params
 from fahex_analysis.replay.identify_model import (
@@ -27,19 +26,22 @@ from fahex_analysis.report.identification import (
     hover_biases,
     write_identification_report,
 )
+from fahex_analysis.sim.plant_draw import draw_plant
 from fahex_analysis.vehicle import control_model, load_vehicle_config
+
+HOVER_SEED = 1007  # a plant drawn within the declared bounds (sim/plant_draw.py)
 
 
 def _twin_hover(seed: int) -> tuple[float, float]:
     """(tilt [deg], altitude offset [m]) of GEO, nominal model, hovering a drawn plant."""
     from scipy.spatial.transform import Rotation
 
-    from fahex_analysis.sim.params import load_sim_params
     from fahex_analysis.sim.runner import simulate_batch
     from fahex_analysis.sim.scenario import make_spec
 
     spec = make_spec("exp4", "geo", "500hz", 1, duration_scale=0.35)
-    result = simulate_batch([spec], drawn_plant(seed), load_sim_params())[0]
+    plant = draw_plant(seed)
+    result = simulate_batch([spec], plant.config, plant.sim)[0]
     truth, ctrl = result.tables["sim_state"], result.tables["controller"]
     t = truth["t"].to_numpy()
     late = t > t[-1] - 1.5  # the position loop (4 rad/s, critically damped) has settled
@@ -55,11 +57,11 @@ def _twin_hover(seed: int) -> tuple[float, float]:
 
 def test_hover_bias_formula_matches_a_twin_flight() -> None:
     nominal = load_vehicle_config()
-    plant = drawn_plant(7)
+    plant = draw_plant(HOVER_SEED).config
     predicted = hover_bias(
         full_model(plant), control_model(nominal), default_params("geo", nominal).gains
     )
-    tilt, altitude = _twin_hover(7)
+    tilt, altitude = _twin_hover(HOVER_SEED)
     # Sizeable offsets (so the check means something), predicted within 10 %.
     assert abs(predicted.altitude_offset_m) > 0.01 and predicted.tilt_deg > 0.2
     assert altitude == pytest.approx(predicted.altitude_offset_m, rel=0.1)
