@@ -56,11 +56,21 @@ def welch_interval(
     diff = float(np.mean(indi) - np.mean(geo))
     if np.var(indi) == 0.0 and np.var(geo) == 0.0:
         return (diff, diff, np.nan)
-    from scipy import stats  # 1 s to import: only when a comparison is made
+    # scipy.stats.ttest_ind(equal_var=False) and its confidence_interval, written out on the
+    # Student-t functions they use (scipy.special's stdtr/stdtrit): scipy.stats costs ~0.8 s
+    # to import, scipy.special ~0.25 s (tests/test_metrics.py pins the two to each other).
+    from scipy.special import stdtr, stdtrit
 
-    res = stats.ttest_ind(indi, geo, equal_var=False)
-    ci = res.confidence_interval(confidence_level=confidence)
-    return (float(ci.low), float(ci.high), float(res.pvalue))
+    vn1 = float(np.var(indi, ddof=1)) / indi.size
+    vn2 = float(np.var(geo, ddof=1)) / geo.size
+    with np.errstate(divide="ignore", invalid="ignore"):
+        df = (vn1 + vn2) ** 2 / (vn1**2 / (indi.size - 1) + vn2**2 / (geo.size - 1))
+    df = 1.0 if np.isnan(df) else df  # scipy's choice when both variances vanish
+    se = float(np.sqrt(vn1 + vn2))
+    t = diff / se
+    p = float(2.0 * stdtr(df, -abs(t)))
+    q = float(stdtrit(df, 0.5 * (1.0 + confidence)))
+    return (diff - q * se, diff + q * se, p)
 
 
 def bootstrap_interval(

@@ -478,3 +478,18 @@ def test_vectorised_quaternion_helpers_agree_with_scipy() -> None:
     away = np.abs(ypr[:, 1]) < 85.0  # ZYX roll/yaw are ill-conditioned at ±90° pitch
     np.testing.assert_allclose(got[away], ypr[away][:, ::-1], atol=1e-8)
     np.testing.assert_allclose(rotation_from_wxyz(a_wxyz).as_quat(), a.as_quat(), atol=1e-12)
+
+
+def test_welch_interval_is_scipys_ttest_ind() -> None:
+    """The Welch interval written on scipy.special equals scipy.stats' (interval and p-value)."""
+    from scipy import stats
+
+    from fahex_analysis.metrics.compare import welch_interval
+
+    rng = np.random.default_rng(11)
+    for n1, n2 in ((2, 2), (3, 10), (10, 10), (7, 4)):
+        a, b = rng.normal(0.3, 0.1, n1), rng.normal(0.25, 0.02, n2)
+        res = stats.ttest_ind(a, b, equal_var=False)
+        ci = res.confidence_interval(confidence_level=0.95)
+        got = welch_interval(a, b)
+        np.testing.assert_allclose(got, (ci.low, ci.high, res.pvalue), rtol=1e-12, atol=1e-15)
