@@ -122,7 +122,8 @@ class Bulk:
         # One whole-item gather per field and chunk group: ~10 ns a message for an 8-byte
         # field. (np.take would first copy the whole window view into a contiguous array.)
         for f in self._fields:
-            f.store[n : n + k] = windows(buf, f.dtype.itemsize)[starts + f.offset]
+            if f.dtype.itemsize:  # an empty fixed array (float64[0]) has no bytes to copy
+                f.store[n : n + k] = windows(buf, f.dtype.itemsize)[starts + f.offset]
         self.log_ns[n : n + k] = log_ns
         self.n = n + k
 

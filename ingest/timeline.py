@@ -255,29 +255,26 @@ def _duplicated(
 ) -> np.ndarray:
     """Rows repeating an earlier row's (stamp, key): every copy but the first in table order.
 
-    ``groups`` (``_groups(codes)``, each group's stamps already in order, as cleaning leaves
-    them) lets each group be checked by neighbours instead of one sort of the whole table.
+    With ``codes``, each group's stamps must be in order already (as cleaning leaves them):
+    each group (``groups``, default ``_groups(codes)``) is then checked by neighbours instead
+    of one sort of the whole table. Rows without a key are duplicates only of each other.
     """
     flagged = np.zeros(len(t_ns), dtype=bool)
     if len(t_ns) < 2:
         return flagged
-    if codes is None:
-        if np.all(t_ns[1:] >= t_ns[:-1]):
-            flagged[1:] = t_ns[1:] == t_ns[:-1]
-            return flagged
-        order = np.argsort(t_ns, kind="stable")
-        same = t_ns[order][1:] == t_ns[order][:-1]
-    elif groups is not None:
-        for rows in groups:
+    if codes is not None:
+        for rows in _groups(codes) if groups is None else groups:
             stamps = t_ns[rows]
             flagged[rows[1:][stamps[1:] == stamps[:-1]]] = True
-        keyless = np.flatnonzero(codes < 0)  # duplicates only of each other, in any order
+        keyless = np.flatnonzero(codes < 0)  # in any order
         if len(keyless) > 1:
             flagged[keyless] = _duplicated(t_ns[keyless], None)
         return flagged
-    else:
-        order = np.lexsort((codes, t_ns))  # stable: equal pairs keep the table's order
-        same = (t_ns[order][1:] == t_ns[order][:-1]) & (codes[order][1:] == codes[order][:-1])
+    if np.all(t_ns[1:] >= t_ns[:-1]):
+        flagged[1:] = t_ns[1:] == t_ns[:-1]
+        return flagged
+    order = np.argsort(t_ns, kind="stable")
+    same = t_ns[order][1:] == t_ns[order][:-1]
     flagged[order[1:][same]] = True
     return flagged
 

@@ -755,14 +755,9 @@ def _figure_inputs(
     them: made without ``figures``, or its worker did not replay a run the figures need.
     """
     data = _held_figure_data(rep)
-    if (
-        data is not None
-        and (data.series is not None or not series)
-        and (data.replayed or not replayed)
-    ):
-        if data.series is not None and data.series.run != rep.run:  # a renumbered run
-            data = data._replace(series=data.series._replace(run=rep.run))
-        return data
+    enough = _enough(rep, data, replayed, series=series)
+    if enough is not None:
+        return enough
     if not rep.paths:
         raise ValueError(f"{rep.run.stem}: an analysis without figure inputs needs its log paths")
     log = _reload(rep, cache_dir, use_cache, topic_map)
@@ -779,6 +774,17 @@ def _held_figure_data(rep: LogAnalysis) -> FigureData | None:
         data: FigureData = pickle.loads(held.read_bytes())  # our spool file (analyse_logs)
         return data
     return held if isinstance(held, FigureData) else None
+
+
+def _enough(
+    rep: LogAnalysis, data: FigureData | None, replayed: bool, *, series: bool
+) -> FigureData | None:
+    """``data`` (held by ``rep``'s analysis) when it has what is asked for, else None."""
+    if data is None or (data.series is None and series) or (replayed and not data.replayed):
+        return None
+    if data.series is not None and data.series.run != rep.run:  # a renumbered run
+        data = data._replace(series=data.series._replace(run=rep.run))
+    return data
 
 
 def _drawn_figure_inputs(
@@ -798,9 +804,9 @@ def _drawn_figure_inputs(
     inputs: dict[Case, FigureData] = {}
     todo: list[Case] = []
     for case, rep in representatives.items():
-        data = _held_figure_data(rep)
-        if data is not None and data.series is not None and (data.replayed or case not in replayed):
-            inputs[case] = _figure_inputs(rep, case in replayed, None, False, None, series=True)
+        enough = _enough(rep, _held_figure_data(rep), case in replayed, series=True)
+        if enough is not None:
+            inputs[case] = enough  # a spool file is read once, here
         else:
             todo.append(case)
     work = [

@@ -17,8 +17,8 @@ import pytest
 
 from fahex_analysis.cli.ingest import main as ingest_main
 from fahex_analysis.cli.replay import main as replay_main
-from fahex_analysis.cli.report import expand_logs
 from fahex_analysis.cli.report import main as report_main
+from fahex_analysis.cli.validate import expand_logs
 from fahex_analysis.errors import LogFormatError, MissingSignalError
 from fahex_analysis.flightlog import REQUIRED_TABLES
 from fahex_analysis.ingest.load import is_saved_flightlog, load_flightlog

@@ -38,6 +38,7 @@ from fahex_analysis.cli.validate import (
     check_config_file,
     check_inputs,
     check_jobs,
+    expand_logs,
     usable_cache_dir,
 )
 from fahex_analysis.errors import FahexError, MissingSignalError
@@ -304,8 +305,6 @@ def _remove_staging(out: Path, pid: int) -> None:
 
 def _validate(args: argparse.Namespace) -> None:
     """Check the options and files before any work; the cache is dropped with a warning."""
-    from fahex_analysis.cli.report import expand_logs
-
     check_jobs(args.jobs)
     # Folders are searched as fahex-report searches them, so ``fahex-ingest logs`` takes the
     # logs that ``fahex-report logs`` analyses (README: same metrics.csv from the tables).

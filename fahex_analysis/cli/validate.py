@@ -14,6 +14,7 @@ from pathlib import Path
 
 from fahex_analysis.atomic import describe_os_error, probe_writable
 from fahex_analysis.errors import ConfigError, OutputError
+from fahex_analysis.identity import LOG_SUFFIXES
 
 
 def check_jobs(jobs: int) -> int:
@@ -112,3 +113,47 @@ __all__ = [
     "check_jobs",
     "usable_cache_dir",
 ]
+
+
+def _is_run_folder(path: Path) -> bool:
+    """A folder that is one log: a ROS 2 bag (metadata.yaml) or a saved FlightLog."""
+    from fahex_analysis.ingest.load import is_saved_flightlog
+
+    return (path / "metadata.yaml").exists() or is_saved_flightlog(path)
+
+
+def _found_in(folder: Path) -> list[Path]:
+    """Logs below ``folder``, sorted: log files, and saved FlightLog folders (not entered)."""
+    from fahex_analysis.ingest.load import is_saved_flightlog
+
+    found: list[Path] = []
+    for root, dirs, files in os.walk(folder):
+        here = Path(root)
+        # Hidden folders are staging or replaced copies (``.run.tmp-…``, ``.run.old-…``).
+        dirs[:] = [d for d in dirs if not d.startswith(".")]
+        runs = sorted(d for d in dirs if is_saved_flightlog(here / d))
+        found.extend(here / d for d in runs)
+        dirs[:] = sorted(
+            d for d in dirs if d not in runs
+        )  # a saved run's parquet files are its own
+        found.extend(here / f for f in files if Path(f).suffix in LOG_SUFFIXES)
+    return sorted(found)
+
+
+def expand_logs(paths: Sequence[Path]) -> list[Path]:
+    """Files as given; folders (other than ROS 2 bag and saved FlightLog folders) searched
+    recursively for log files and saved FlightLog folders, sorted."""
+    out: list[Path] = []
+    for path in paths:
+        check_input(path)
+        if path.is_dir() and not _is_run_folder(path):
+            found = _found_in(path)
+            if not found:
+                raise ConfigError(
+                    f"{path}: no logs ({', '.join(LOG_SUFFIXES)}) and no saved FlightLog "
+                    "folders (provenance.json) in this folder"
+                )
+            out.extend(found)
+        else:
+            out.append(path)
+    return out
