@@ -27,7 +27,10 @@ from fahex_analysis.vehicle import default_config_path, load_vehicle_config, rea
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALE = 0.05
-TRUTH = {"k_p": 25.0, "cf_scale": 0.95}  # the twin's defaults: 16 and 0.8917 (mean)
+# The uncalibrated twin (its k_p = 16, c_f factor 0.8917 mean) as the base: a fixed vehicle,
+# whatever the shipped calibration is.
+ORACLE_VEHICLE = ROOT / "tests" / "golden" / "sim_oracle_vehicle.toml"
+TRUTH = {"k_p": 25.0, "cf_scale": 0.95}
 CELLS = (("dz", "mean"), ("dx", "mean"))  # GEO's hover sag ∝ (1 − c_f)/k_p; load offset ∝ 1/k_p
 BASE_EXTRA = """
 [sim]
@@ -58,7 +61,13 @@ def _targets(tmp_path: Path, *cells: str, name: str = "t.toml") -> Path:
 def test_the_shipped_targets_are_tables_1_and_3() -> None:
     t = read_targets(ROOT / "data" / "calibration" / "study_tables_1_3.toml")
     assert len(t.cells) == 40 + 24
-    assert set(t.cases) == {
+    # Finding 1 (every case flown stably) as limits on the cases nearest to instability.
+    assert len(t.limits) == 12 and all(c.limit for c in t.limits)
+    assert {c.case for c in t.limits} == {
+        (e, c, cond) for e, cond in (("exp4", "62.5hz"), ("exp4", "50hz"), ("exp5", "noise31"))
+        for c in ("geo", "indi")
+    }  # fmt: skip
+    assert {c.case for c in t.cells} == {
         ("exp1", "geo", "nominal"), ("exp1", "indi", "nominal"), ("exp1", "geo", "cf0.5"),
         ("exp1", "indi", "cf0.5"), ("exp2", "geo", "nominal"), ("exp2", "indi", "nominal"),
     }  # fmt: skip
@@ -101,6 +110,28 @@ def test_targets_file_problems(tmp_path: Path) -> None:
     (tmp_path / "top.toml").write_text("cell = []\n")
     with pytest.raises(ConfigError, match="unknown top-level keys cell"):
         read_targets(tmp_path / "top.toml")
+
+
+def test_limits_are_one_sided_bounds(tmp_path: Path) -> None:
+    """A limit ("flew stably": peak tilt error at most 15°) costs nothing while it holds and
+    grows as ln(twin / bound) above it; its case is flown like a cell's."""
+    limit = _cell("e_lon", "peak", experiment="exp4", condition="50hz").replace("value", "at_most")
+    path = _targets(tmp_path, _cell("dz"))
+    path.write_text(path.read_text() + f"limits = [\n  {limit},\n]\n")
+    t = read_targets(path)
+    (bound,) = t.limits
+    assert bound.limit and bound.value == 0.1 and not t.cells[0].limit
+    assert t.cases == (("exp2", "geo", "nominal"), ("exp4", "geo", "50hz"))
+    assert cal._residual(bound, 0.05) == 0.0 and cal._residual(bound, 0.1) == 0.0
+    assert cal._residual(bound, 0.2) == pytest.approx(0.6931, abs=1e-4)
+    assert cal._residual(t.cells[0], 0.05) == pytest.approx(-0.6931, abs=1e-4)
+    path.write_text(path.read_text().replace("at_most", "value"))
+    with pytest.raises(ConfigError, match=r"limit 1 \(exp4/geo/50hz/e_lon/peak\): .*at_most"):
+        read_targets(path)
+    both = _cell("dz").replace("value", "at_most")
+    path.write_text(f"cells = [\n  {_cell('dz')},\n]\nlimits = [\n  {both},\n]\n")
+    with pytest.raises(ConfigError, match="both a cell and a limit"):
+        read_targets(path)
 
 
 def test_known_statistics_are_what_metrics_csv_holds() -> None:
@@ -174,7 +205,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     from fahex_analysis.sim.scenario import make_spec
 
     folder = tmp_path_factory.mktemp("calibrate")
-    text = default_config_path().read_text() + BASE_EXTRA
+    text = ORACLE_VEHICLE.read_text() + BASE_EXTRA
     base = folder / "base.toml"
     base.write_text(text)
     raw = read_config_toml(base, "x")

@@ -25,6 +25,9 @@ from fahex_analysis.sim.scenario import make_spec
 from fahex_analysis.vehicle import load_vehicle_config
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "sim_speed_oracle.json"
+# The vehicle the numbers were recorded with (the twin before its calibration to the study,
+# docs/simulator.md#calibration): the oracle pins timing, not the shipped vehicle's values.
+VEHICLE = GOLDEN.with_name("sim_oracle_vehicle.toml")
 # (experiment, controller, condition, runs): the load, the gust, injected noise, a slow rate.
 CASES = {
     "exp2_indi": ("exp2", "indi", "nominal", (1,)),
@@ -49,7 +52,7 @@ RTOL = 1e-9
 def _samples(case: str) -> dict[str, Any]:
     experiment, controller, condition, runs = CASES[case]
     specs = [make_spec(experiment, controller, condition, r, duration_scale=SCALE) for r in runs]
-    results = simulate_batch(specs, load_vehicle_config(), load_sim_params())
+    results = simulate_batch(specs, load_vehicle_config(VEHICLE), load_sim_params(VEHICLE))
     out: dict[str, Any] = {}
     for res in results:
         for name, cols in TABLES.items():

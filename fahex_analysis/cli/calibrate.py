@@ -227,7 +227,9 @@ def _body(args: argparse.Namespace) -> int:
 
     names = [u.name for u in chosen]
     print(
-        f"{PROG}: {len(targets.cells)} cells in {len(targets.cases)} cases, "
+        f"{PROG}: {len(targets.cells)} cells"
+        + (f" and {len(targets.limits)} limits" if targets.limits else "")
+        + f" in {len(targets.cases)} cases, "
         f"{args.runs} run(s) per case, unknowns: {', '.join(names)}",
         file=sys.stderr,
     )
@@ -259,6 +261,13 @@ def _body(args: argparse.Namespace) -> int:
         f"{100 * result.share_within(2.0):.0f} % within 2×; wrote {args.out}",
         file=sys.stderr,
     )
+    broken = [fit for fit in result.limits if not fit.holds]
+    if result.limits:
+        print(
+            f"{PROG}: {len(result.limits) - len(broken)} of {len(result.limits)} limits hold"
+            + "".join(f"; {f.cell.label()} = {f.twin:.4g} > {f.cell.value:g}" for f in broken),
+            file=sys.stderr,
+        )
     return 0
 
 

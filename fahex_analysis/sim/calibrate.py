@@ -390,7 +390,8 @@ class Evaluation:
     index: int  # 1, 2, … (the order they were flown)
     values: tuple[float, ...]  # the unknowns, in their units
     twin: dict[CellKey, float]  # the twin's value per cell (NaN: none)
-    residuals: Array  # ln(twin / study) per cell (PENALTY_RESIDUAL where undefined)
+    residuals: Array  # ln(twin / study) per cell, then max(0, ln(twin / bound)) per limit
+    # (PENALTY_RESIDUAL where undefined)
     objective: float  # Σ residuals²
     best: float  # lowest objective so far, this one included
     seconds: float  # wall time of the flights and metrics
@@ -409,8 +410,13 @@ class CellFit:
 
     @property
     def ratio(self) -> float:
-        """twin / study after the calibration."""
+        """twin / study after the calibration (for a limit: twin / bound)."""
         return self.twin / self.cell.value
+
+    @property
+    def holds(self) -> bool:
+        """For a limit: the twin stays at or below the bound after the calibration."""
+        return math.isfinite(self.twin) and self.twin <= self.cell.value
 
 
 @dataclass(frozen=True)
@@ -431,6 +437,7 @@ class CalibrationResult:
     method: Method
     stop_reason: str
     toml: str  # the input config with the new values and the [calibration] block
+    limits: tuple[CellFit, ...] = ()
 
     def share_within(self, factor: float) -> float:
         """Share of cells whose twin/study ratio lies within [1/factor, factor]."""
@@ -459,6 +466,12 @@ def plan_specs(
         for case in targets.cases
         for r in range(1, runs + 1)
     )
+
+
+def _residual(cell: Cell, value: float) -> float:
+    """ln(twin / study) for a cell; for a limit, how far above its bound (0 while it holds)."""
+    ratio = math.log(value / cell.value)
+    return max(ratio, 0.0) if cell.limit else ratio
 
 
 class _BudgetSpent(Exception):
@@ -524,20 +537,25 @@ class _Objective:
             flown = [item for f in futures for item in f.result()]
         summaries = [s for _, s, _ in flown if s is not None]
         lost = {self.case_of[stem] for stem, s, _ in flown if s is None}
-        twin_found = self.evaluator.cell_values(summaries, self.targets.cells)
+        everything = (*self.targets.cells, *self.targets.limits)
+        twin_found = self.evaluator.cell_values(summaries, everything)
         twin: dict[CellKey, float] = {}
-        residuals = np.empty(len(self.targets.cells))
-        for i, cell in enumerate(self.targets.cells):
+        residuals = np.empty(len(everything))
+        for i, cell in enumerate(everything):
             if cell.key not in twin_found and cell.case not in lost:
+                noun = "limit" if cell.limit else "cell"
+                number = i + 1 - (len(self.targets.cells) if cell.limit else 0)
                 raise ConfigError(
-                    f"{self.targets.path}: cell {i + 1} ({cell.label()}): the twin's metrics "
+                    f"{self.targets.path}: {noun} {number} ({cell.label()}): the twin's metrics "
                     f"have no '{cell.statistic}' of '{cell.metric}' for this case "
                     "(e.g. rise_roll exists only where the setpoint steps in roll, exp1)"
                 )
             value = float(twin_found.get(cell.key, math.nan))
             twin[cell.key] = value
             ok = math.isfinite(value) and value > 0
-            residuals[i] = math.log(value / cell.value) if ok else PENALTY_RESIDUAL
+            residuals[i] = _residual(cell, value) if ok else PENALTY_RESIDUAL
+            if cell.limit and cell.case in lost:  # a diverged run breaks any stability bound
+                residuals[i] = PENALTY_RESIDUAL
         objective = float(np.sum(residuals**2))
         best = min([objective, *(e.objective for e in self.evaluations)])
         evaluation = Evaluation(
@@ -623,13 +641,14 @@ def calibrate(
         reason = _optimise(obj, x0, method)
     best = min(obj.evaluations, key=lambda e: (e.objective, e.index))
     fits = tuple(CellFit(c, first.twin[c.key], best.twin[c.key]) for c in targets.cells)
+    bounds = tuple(CellFit(c, first.twin[c.key], best.twin[c.key]) for c in targets.limits)
     seeds = {s.run.stem: s.seed for s in specs}
     partial = CalibrationResult(
         unknowns=tuple(chosen), start=start, values=best.values,
         start_objective=first.objective, objective=best.objective, cells=fits,
         evaluations=tuple(obj.evaluations), seeds=seeds, runs_per_case=runs,
         base_seed=base_seed, duration_scale=duration_scale, method=method,
-        stop_reason=reason, toml="",
+        stop_reason=reason, toml="", limits=bounds,
     )  # fmt: skip
     block = calibration_block(partial, targets, path)
     return CalibrationResult(**{**partial.__dict__, "toml": obj.config_text(best.values, block)})
@@ -697,6 +716,18 @@ def calibration_block(result: CalibrationResult, targets: Targets, config_path: 
         }  # fmt: skip
         lines.append(f"  {toml_value(row)},")
     lines.append("]")
+    if result.limits:
+        lines.append("limits = [")
+        for fit in result.limits:
+            c = fit.cell
+            row = {
+                "experiment": c.experiment, "controller": c.controller, "condition": c.condition,
+                "metric": c.metric, "statistic": c.statistic, "at_most": c.value,
+                "twin_start": float(f"{fit.twin_start:.6g}"), "twin": float(f"{fit.twin:.6g}"),
+                "holds": fit.holds,
+            }  # fmt: skip
+            lines.append(f"  {toml_value(row)},")
+        lines.append("]")
     for u, v0, v in zip(result.unknowns, result.start, result.values, strict=True):
         lines += [
             "",
