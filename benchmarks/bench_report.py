@@ -44,6 +44,13 @@ class _Stages:
         self.folder = folder
         self.totals: dict[str, float] = {}
         self.stack: list[list[float]] = []  # [start, time spent in nested stages]
+        # A forked child (the figure savers) inherits the parent's totals: it reports only
+        # what it adds to them.
+        self.pid, self.inherited = os.getpid(), dict[str, float]()
+
+    def forked(self) -> None:
+        if os.getpid() != self.pid:
+            self.pid, self.inherited = os.getpid(), dict(self.totals)
 
     def wrap(self, owner: Any, name: str, label: str | Callable[..., str]) -> None:
         real = getattr(owner, name)
@@ -65,7 +72,9 @@ class _Stages:
         setattr(owner, name, timed)
 
     def flush(self) -> None:
-        (self.folder / f"{os.getpid()}.json").write_text(json.dumps(self.totals))
+        self.forked()
+        own = {k: v - self.inherited.get(k, 0.0) for k, v in self.totals.items()}
+        (self.folder / f"{os.getpid()}.json").write_text(json.dumps(own))
 
 
 def _install(stages: _Stages) -> None:
@@ -96,6 +105,19 @@ def _install(stages: _Stages) -> None:
             stages.flush()  # workers exit without atexit: flush after every run
 
     pipeline._analyse_star = star  # type: ignore[assignment]
+    # With --figure-jobs > 1 the figures are saved in forked children (outputs._save_one),
+    # which also exit without atexit: flush their save times after every figure.
+    real_save_one = outputs._save_one
+
+    @functools.wraps(real_save_one)
+    def save_one(*args: Any, **kwargs: Any) -> Any:
+        stages.forked()
+        try:
+            return real_save_one(*args, **kwargs)
+        finally:
+            stages.flush()
+
+    outputs._save_one = save_one  # type: ignore[assignment]
 
 
 def _child(argv: list[str]) -> int:

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from fahex_analysis.cli.calibrate import (
+    LOSSES,
     METHODS,
     MetricsEvaluator,
     calibrate_twin,
@@ -134,11 +135,43 @@ def test_limits_are_one_sided_bounds(tmp_path: Path) -> None:
         read_targets(path)
 
 
+def test_damping_ratios_set_the_damping_gains_from_the_stiffness() -> None:
+    """zeta_pos writes k_v = 2 ζ √k_p with the k_p of the same point (or of the config)."""
+    raw = {"control": {"k_p": 16.0, "k_v": 8.0, "k_q": 144.0, "k_w": 24.0}}
+    by_name = {u.name: u for u in cal.load_declaration(None)}
+    zeta_pos, k_p = by_name["zeta_pos"], by_name["k_p"]
+    assert cal.current_value(raw, zeta_pos) == 1.0  # 8 / (2 √16)
+    assert cal.current_value(raw, by_name["zeta_att"]) == 1.0
+    assert cal.changes_for(raw, [zeta_pos, k_p], [0.5, 25.0]) == {
+        ("control", "k_v"): 5.0, ("control", "k_p"): 25.0,
+    }  # fmt: skip
+    assert cal.changes_for(raw, [zeta_pos], [2.0]) == {("control", "k_v"): 16.0}
+    assert zeta_pos.parameter.where() == "control.k_v = 2ζ√k_p"
+    with pytest.raises(ConfigError, match=r"both set control\.k_v"):
+        cal.select_unknowns([*cal.load_declaration(None), cal.Unknown(
+            "k_v", cal.PARAMETERS["k_v"], 2.0, 32.0)], None)  # fmt: skip
+
+
+def test_soft_l1_loss_is_squared_near_the_fit_and_linear_far_from_it() -> None:
+    import numpy as np
+
+    small, large = np.array([0.01, -0.02]), np.array([3.0])
+    assert cal.loss_of(small, "soft_l1") == pytest.approx(cal.loss_of(small, "squared"), rel=1e-3)
+    c = cal.SOFT_L1_SCALE  # 2c|r| − 2c² far out: a 20× miss costs ≈ 3, not 9
+    assert cal.loss_of(large, "soft_l1") == pytest.approx(2 * c * 3.0 - 2 * c * c, rel=0.05)
+    assert cal.loss_of(large, "squared") == 9.0
+    # The optimizer's residuals: cells softened, limits squared and weighted.
+    r = np.array([3.0, 0.5])  # one cell, one limit
+    w = cal.weighted(r, 1, "soft_l1")
+    assert w[0] ** 2 == pytest.approx(cal.loss_of(r[:1], "soft_l1"))
+    assert w[1] == cal.LIMIT_WEIGHT * 0.5
+
+
 def test_known_statistics_are_what_metrics_csv_holds() -> None:
     known = known_statistics()
     assert known["e_lon"] == ("mean", "peak", "pooled_mean", "pooled_std", "run_mean", "run_std")
     assert "pooled_mean" not in known["dx"]
-    assert METHODS == cal.METHODS
+    assert METHODS == cal.METHODS and LOSSES == cal.LOSSES
 
 
 # --- declaration and the config's [control] table ---------------------------------------------

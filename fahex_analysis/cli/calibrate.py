@@ -29,13 +29,14 @@ from fahex_analysis.cli.validate import check_config_file, check_finite, check_j
 from fahex_analysis.errors import ConfigError, EmptyWindowError
 
 if TYPE_CHECKING:
-    from fahex_analysis.sim.calibrate import CalibrationResult, Evaluation, Method
+    from fahex_analysis.sim.calibrate import CalibrationResult, Evaluation, Loss, Method
     from fahex_analysis.sim.records import SimResult
     from fahex_analysis.sim.targets import Cell, CellKey, Targets
 
 PROG = "fahex-sim calibrate"
 # sim.calibrate.METHODS, spelled here so that --help loads no numpy (a test checks they agree).
 METHODS = ("least_squares", "powell")
+LOSSES = ("squared", "soft_l1")
 
 
 def known_statistics() -> dict[str, tuple[str, ...]]:
@@ -105,6 +106,7 @@ def calibrate_twin(
     max_evals: int = 200,
     method: Method = "least_squares",
     on_evaluation: Callable[[Evaluation], None] | None = None,
+    loss: Loss = "squared",
 ) -> CalibrationResult:
     """Calibrate the twin of ``config_path`` to a targets file (library entry point).
 
@@ -119,7 +121,7 @@ def calibrate_twin(
         loaded, MetricsEvaluator(), config_path=config_path, unknowns=unknowns,
         declaration=declaration, runs=runs, base_seed=base_seed,
         duration_scale=duration_scale, jobs=jobs, max_evals=max_evals, method=method,
-        on_evaluation=on_evaluation,
+        on_evaluation=on_evaluation, loss=loss,
     )  # fmt: skip
 
 
@@ -193,6 +195,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="least_squares: trust-region on the log-ratio residuals (default); powell: "
         "derivative-free line searches (moves the whole-ms delays across their range)",
     )  # fmt: skip
+    parser.add_argument(
+        "--loss", choices=LOSSES, default="squared",
+        help="squared: Σ ln(twin/study)² (default); soft_l1: quadratic within 2×, linear "
+        "beyond, so a few cells no parameter within bounds reaches do not outweigh the rest",
+    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no per-evaluation lines")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     return parser
@@ -250,13 +257,15 @@ def _body(args: argparse.Namespace) -> int:
         targets, config_path=args.config, unknowns=names, declaration=args.declared,
         runs=args.runs, base_seed=args.seed, duration_scale=args.duration_scale,
         jobs=args.jobs, max_evals=args.max_evals, method=args.method, on_evaluation=show,
+        loss=args.loss,
     )  # fmt: skip
     write_text_atomically(args.out, result.toml)
     for u, v0, v in zip(result.unknowns, result.start, result.values, strict=True):
         print(f"  {u.name:20s} {v0:10.4g} → {v:10.4g}   bounds [{u.low:g}, {u.high:g}]")
     print(
         f"{PROG}: objective {result.start_objective:.4f} → {result.objective:.4f} after "
-        f"{len(result.evaluations)} evaluations ({result.stop_reason}); "
+        f"{len(result.evaluations)} evaluations ({result.stop_reason}); Σ ln² "
+        f"{result.squared_log_ratio():.4f}; "
         f"{100 * result.share_within(1.5):.0f} % of cells within 1.5×, "
         f"{100 * result.share_within(2.0):.0f} % within 2×; wrote {args.out}",
         file=sys.stderr,

@@ -46,6 +46,37 @@ from fahex_analysis.vehicle import N_ROTORS, default_config_path, read_config_to
 Array = NDArray[np.float64]
 Method = Literal["least_squares", "powell"]
 METHODS: tuple[Method, ...] = ("least_squares", "powell")
+Loss = Literal["squared", "soft_l1"]
+LOSSES: tuple[Loss, ...] = ("squared", "soft_l1")
+# soft_l1's scale: a cell 2× off is where its cost turns from quadratic to linear in ln(ratio),
+# so a few cells no parameter within bounds can reach do not outweigh the rest.
+SOFT_L1_SCALE = math.log(2.0)
+
+
+# A limit's residual is weighted this much against a cell's: a stability bound broken (a run
+# diverged: 10 × 5) costs more than the whole fit can gain elsewhere, so the fit keeps it.
+LIMIT_WEIGHT = 10.0
+
+
+def loss_of(residuals: NDArray[np.float64], loss: Loss) -> float:
+    """The objective: Σ r² (squared), or Σ 2c²(√(1 + (r/c)²) − 1) (soft_l1, c = ln 2), which
+    equals Σ r² for small r and grows as 2c|r| for large ones (scipy's soft_l1 loss)."""
+    if loss == "squared":
+        return float(np.sum(residuals**2))
+    c = SOFT_L1_SCALE
+    return float(np.sum(2 * c * c * (np.sqrt(1 + (residuals / c) ** 2) - 1)))
+
+
+def weighted(residuals: Array, n_cells: int, loss: Loss) -> Array:
+    """Residuals whose squares sum to the objective: each cell's r, or sign(r) √ρ(r) under
+    soft_l1 (ρ of ``loss_of``); then each limit's r × LIMIT_WEIGHT — squared, not softened, so
+    a broken bound is never traded for cells."""
+    cells, limits = residuals[:n_cells], residuals[n_cells:]
+    if loss == "soft_l1":
+        c = SOFT_L1_SCALE
+        cells = np.sign(cells) * np.sqrt(2 * c * c * (np.sqrt(1 + (cells / c) ** 2) - 1))
+    return np.concatenate([cells, LIMIT_WEIGHT * limits])
+
 
 COMMON = -1  # Parameter.element: one factor on every element of a list, their ratios kept
 # A cell whose twin value is NaN, ≤ 0 or whose runs diverged counts as a factor e⁵ ≈ 150 off:
@@ -66,12 +97,18 @@ class Parameter(NamedTuple):
     unit: str = ""
     signed: bool = False  # may be ≤ 0: fitted in linear, not logarithmic, coordinates
     integer: bool = False  # rounded to an integer when applied
+    # A damping ratio ζ written as the gain ``key`` = 2 ζ √(``damping_of``): zeta_pos sets k_v
+    # from k_p, zeta_att sets k_w from k_q (docs/control.md#gains: the error dynamics
+    # ë + k_v ė + k_p e = 0), so the damping stays what it is whatever the stiffness.
+    damping_of: str | None = None
 
     def where(self) -> str:
         """``plant.cf_scale[3]``, ``plant.cf_scale[*]``, ``control.k_p``."""
         suffix = (
             "" if self.element is None else "[*]" if self.element == COMMON else f"[{self.element}]"
         )
+        if self.damping_of is not None:
+            suffix = f" = 2ζ√{self.damping_of}"
         return f"{self.section}.{self.key}{suffix}"
 
 
@@ -82,6 +119,8 @@ def _parameters() -> dict[str, Parameter]:
              "accel_max": "rad/s²"}  # fmt: skip
     for f in (*fields(Gains), *fields(ReferenceParams)):
         out[f.name] = Parameter("control", f.name, unit=units.get(f.name, ""))
+    out["zeta_pos"] = Parameter("control", "k_v", damping_of="k_p")
+    out["zeta_att"] = Parameter("control", "k_w", damping_of="k_q")
     out["cf_scale"] = Parameter("plant", "cf_scale", COMMON)
     for i in range(N_ROTORS):
         out[f"cf_scale_{i + 1}"] = Parameter("plant", "cf_scale", i)
@@ -213,7 +252,8 @@ def select_unknowns(declared: Sequence[Unknown], names: Sequence[str] | None) ->
         chosen.append(by_name[name])
     if not chosen:
         raise ConfigError("no unknowns to calibrate; give --unknowns a,b,c")
-    # Two unknowns may not set the same number (cf_scale and cf_scale_3 both move rotor 3).
+    # Two unknowns may not set the same number (cf_scale and cf_scale_3 both move rotor 3;
+    # zeta_pos and k_v both set k_v).
     claimed: dict[tuple[str, str, int | None], str] = {}
     for u in chosen:
         p = u.parameter
@@ -253,8 +293,12 @@ def _raw_value(raw: Mapping[str, Any], param: Parameter) -> object:
 
 
 def current_value(raw: Mapping[str, Any], unknown: Unknown) -> float:
-    """The unknown's value in a raw config (a list's common factor: the mean of its elements)."""
+    """The unknown's value in a raw config (a list's common factor: the mean of its elements;
+    a damping ratio: gain / (2 √stiffness))."""
     value = _raw_value(raw, unknown.parameter)
+    if unknown.parameter.damping_of is not None:
+        stiffness = _raw_value(raw, unknown.parameter._replace(key=unknown.parameter.damping_of))
+        return float(value) / (2.0 * math.sqrt(float(stiffness)))  # type: ignore[arg-type]
     index = unknown.parameter.element
     if index is None:
         return float(value)  # type: ignore[arg-type]
@@ -267,10 +311,13 @@ def changes_for(
 ) -> dict[tuple[str, str], object]:
     """The TOML values (section, key) → new value that set ``unknowns`` to ``values``."""
     out: dict[tuple[str, str], object] = {}
+    damping: list[tuple[Parameter, float]] = []
     for u, v in zip(unknowns, values, strict=True):
         p = u.parameter
         slot = (p.section, p.key)
-        if p.integer:
+        if p.damping_of is not None:  # after the stiffness it refers to is set
+            damping.append((p, v))
+        elif p.integer:
             out[slot] = round(v)
         elif p.element is None:
             out[slot] = float(v)
@@ -283,6 +330,12 @@ def changes_for(
             else:
                 elements[p.element] = float(v)
             out[slot] = elements
+    for p, zeta in damping:
+        base = (p.section, p.damping_of)
+        stiffness = out.get(base, _raw_value(raw, p._replace(key=str(p.damping_of))))
+        out[(p.section, p.key)] = float(
+            f"{2.0 * zeta * math.sqrt(float(stiffness)):.{_SIGNIFICANT}g}"
+        )  # type: ignore[arg-type]
     return out
 
 
@@ -392,7 +445,7 @@ class Evaluation:
     twin: dict[CellKey, float]  # the twin's value per cell (NaN: none)
     residuals: Array  # ln(twin / study) per cell, then max(0, ln(twin / bound)) per limit
     # (PENALTY_RESIDUAL where undefined)
-    objective: float  # Σ residuals²
+    objective: float  # Σ weighted(residuals)²: the cells' loss plus the weighted limits
     best: float  # lowest objective so far, this one included
     seconds: float  # wall time of the flights and metrics
     n_runs: int
@@ -438,6 +491,12 @@ class CalibrationResult:
     stop_reason: str
     toml: str  # the input config with the new values and the [calibration] block
     limits: tuple[CellFit, ...] = ()
+    loss: Loss = "squared"
+
+    def squared_log_ratio(self) -> float:
+        """Σ ln(twin / study)² over the cells after the calibration (whatever the loss)."""
+        r = [math.log(c.ratio) if c.ratio > 0 else PENALTY_RESIDUAL for c in self.cells]
+        return float(sum(x * x for x in r))
 
     def share_within(self, factor: float) -> float:
         """Share of cells whose twin/study ratio lies within [1/factor, factor]."""
@@ -503,12 +562,13 @@ class _Objective:
         pool: Executor | None,
         max_evals: int,
         on_evaluation: Callable[[Evaluation], None] | None,
+        loss: Loss = "squared",
     ) -> None:
         from fahex_analysis.sim.campaign import batches
 
         self.text, self.raw, self.unknowns, self.targets = text, raw, unknowns, targets
         self.evaluator, self.folder, self.pool = evaluator, folder, pool
-        self.max_evals, self.on_evaluation = max_evals, on_evaluation
+        self.max_evals, self.on_evaluation, self.loss = max_evals, on_evaluation, loss
         self.batches = batches(specs)
         self.case_of = {s.run.stem: s.run.case for s in specs}
         self.cache: dict[tuple[float, ...], Evaluation] = {}
@@ -556,7 +616,7 @@ class _Objective:
             residuals[i] = _residual(cell, value) if ok else PENALTY_RESIDUAL
             if cell.limit and cell.case in lost:  # a diverged run breaks any stability bound
                 residuals[i] = PENALTY_RESIDUAL
-        objective = float(np.sum(residuals**2))
+        objective = float(np.sum(weighted(residuals, len(self.targets.cells), self.loss) ** 2))
         best = min([objective, *(e.objective for e in self.evaluations)])
         evaluation = Evaluation(
             index=index,
@@ -578,7 +638,8 @@ class _Objective:
         return evaluation
 
     def residuals(self, x: Array) -> Array:
-        return self.evaluate(x).residuals
+        """What the optimizer squares and sums (``weighted``): Σ of their squares = objective."""
+        return weighted(self.evaluate(x).residuals, len(self.targets.cells), self.loss)
 
     def jacobian(self, x: Array) -> Array:
         """Forward differences of the residuals, DIFF_STEP in unit coordinates (backwards at
@@ -611,11 +672,14 @@ def calibrate(
     max_evals: int = 100,
     method: Method = "least_squares",
     on_evaluation: Callable[[Evaluation], None] | None = None,
+    loss: Loss = "squared",
 ) -> CalibrationResult:
     """Fit the chosen declared unknowns of ``config_path`` (default: the shipped config) to
     ``targets``; returns the best point flown (at most ``max_evals`` evaluations)."""
     if method not in METHODS:
         raise ConfigError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    if loss not in LOSSES:
+        raise ConfigError(f"unknown loss {loss!r}; expected one of {', '.join(LOSSES)}")
     if runs < 1 or max_evals < 1 or jobs < 1:
         raise ConfigError("runs, max_evals and jobs must be ≥ 1")
     path = default_config_path() if config_path is None else Path(config_path)
@@ -635,7 +699,7 @@ def calibrate(
         obj = _Objective(
             text=text, raw=raw, unknowns=chosen, targets=targets, specs=specs,
             evaluator=evaluator, folder=Path(tmp), pool=pool, max_evals=max_evals,
-            on_evaluation=on_evaluation,
+            on_evaluation=on_evaluation, loss=loss,
         )  # fmt: skip
         first = obj.evaluate(x0)
         reason = _optimise(obj, x0, method)
@@ -648,7 +712,7 @@ def calibrate(
         start_objective=first.objective, objective=best.objective, cells=fits,
         evaluations=tuple(obj.evaluations), seeds=seeds, runs_per_case=runs,
         base_seed=base_seed, duration_scale=duration_scale, method=method,
-        stop_reason=reason, toml="", limits=bounds,
+        stop_reason=reason, toml="", limits=bounds, loss=loss,
     )  # fmt: skip
     block = calibration_block(partial, targets, path)
     return CalibrationResult(**{**partial.__dict__, "toml": obj.config_text(best.values, block)})
@@ -684,7 +748,8 @@ def calibration_block(result: CalibrationResult, targets: Targets, config_path: 
     n_cases = len(targets.cases)
     lines = [
         "# Written by fahex-sim calibrate: the values above marked in [calibration.unknowns]",
-        "# were fitted to the targets below; objective = Σ_cells ln(twin / study)².",
+        "# were fitted to the targets below; objective = the loss of ln(twin / study) per cell",
+        "# (squared: Σ ln²; soft_l1: quadratic within 2×, linear beyond), plus limits.",
         "[calibration]",
         f"tool_version = {toml_value(__version__)}",
         f"config = {toml_value(str(config_path))}",
@@ -692,7 +757,9 @@ def calibration_block(result: CalibrationResult, targets: Targets, config_path: 
         f"targets_sha256 = {toml_value(targets.sha256)}",
         f"method = {toml_value(result.method)}",
         f"stop_reason = {toml_value(result.stop_reason)}",
+        f"loss = {toml_value(result.loss)}",
         f"objective = {toml_value(_sig(result.objective, 6))}",
+        f"sum_squared_log_ratio = {toml_value(_sig(result.squared_log_ratio(), 6))}",
         f"objective_start = {toml_value(_sig(result.start_objective, 6))}",
         f"within_1_5x = {toml_value(round(result.share_within(1.5), 4))}",
         f"within_2x = {toml_value(round(result.share_within(2.0), 4))}",
@@ -743,11 +810,13 @@ def calibration_block(result: CalibrationResult, targets: Targets, config_path: 
 
 
 __all__ = [
+    "LOSSES",
     "METHODS",
     "PARAMETERS",
     "CalibrationResult",
     "CellFit",
     "Evaluation",
+    "Loss",
     "Parameter",
     "RunEvaluator",
     "Unknown",
@@ -757,6 +826,7 @@ __all__ = [
     "current_value",
     "default_declaration_path",
     "load_declaration",
+    "loss_of",
     "plan_specs",
     "render_config",
     "select_unknowns",

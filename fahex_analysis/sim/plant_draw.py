@@ -136,6 +136,18 @@ def _draws(
     return [float(f"{value * r:.7g}") for r in ratios]
 
 
+def _drawn_unknowns(config_path: Path | None, declaration: Path | None) -> list[Unknown]:
+    """The declaration's unknowns; without one, the config's own, completed by the shipped
+    ``unknowns.toml`` in its order: a calibrated config declares only what it was fitted with
+    (the gains, say, but not the delays), and a drawn plant still varies the whole vehicle."""
+    declared = load_declaration(config_path, declaration)
+    if declaration is not None:
+        return declared
+    own = {u.name: u for u in declared}
+    shipped = load_declaration(None, default_declaration_path())
+    return [own.pop(u.name, u) for u in shipped] + list(own.values())
+
+
 def draw_plant(
     seed: int, config_path: Path | None = None, declaration: Path | None = None
 ) -> DrawnPlant:
@@ -145,7 +157,7 @@ def draw_plant(
     """
     config = load_vehicle_config(config_path)
     sim = load_sim_params(config_path)
-    declared = load_declaration(config_path, declaration)
+    declared = _drawn_unknowns(config_path, declaration)
     spreads = load_spread(config_path, declaration)
     rng = np.random.default_rng(seed)
     values: dict[tuple[str, str], list[float]] = {}
