@@ -100,10 +100,11 @@ class ControllerParams:
 
 
 # The vehicle TOML's optional [control] table sets these fields by name (one table: the
-# controllers share gains and reference model); the rest keep the defaults above.
+# controllers share gains, reference model and INDI's filter); the rest keep the defaults above.
 CONTROL_KEYS: tuple[str, ...] = (
     *(f.name for f in fields(Gains)),
     *(f.name for f in fields(ReferenceParams)),
+    *(f.name for f in fields(FilterParams)),
 )
 
 
@@ -114,16 +115,19 @@ def default_params(
     rate_hz: float = 500.0,
     cf_scale: float = 1.0,
 ) -> ControllerParams:
-    """Parameters of ``kind`` for a vehicle config (its ``[control]`` gains and reference
-    model over the defaults), model c_f scaled by ``cf_scale``."""
+    """Parameters of ``kind`` for a vehicle config (its ``[control]`` gains, reference model
+    and INDI filter over the defaults), model c_f scaled by ``cf_scale``."""
     overrides = dict(config.control)
-    gain_names = {f.name for f in fields(Gains)}
-    gains = Gains(**{k: v for k, v in overrides.items() if k in gain_names})
-    reference = ReferenceParams(**{k: v for k, v in overrides.items() if k not in gain_names})
+
+    def picked(cls: type) -> dict[str, float]:
+        names = {f.name for f in fields(cls)}
+        return {k: v for k, v in overrides.items() if k in names}
+
     return ControllerParams(
         kind=kind,
         model=control_model(config, cf_scale),
         rate_hz=rate_hz,
-        gains=gains,
-        reference=reference,
+        gains=Gains(**picked(Gains)),
+        reference=ReferenceParams(**picked(ReferenceParams)),
+        filter=FilterParams(**picked(FilterParams)),
     )

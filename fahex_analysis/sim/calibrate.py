@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fahex_analysis import __version__
-from fahex_analysis.control.params import Gains, ReferenceParams
+from fahex_analysis.control.params import FilterParams, Gains, ReferenceParams
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.sim.params import SimParams
 from fahex_analysis.sim.records import RunSummary, SimResult
@@ -116,8 +116,8 @@ def _parameters() -> dict[str, Parameter]:
     out: dict[str, Parameter] = {}
     units = {"k_p": "1/s²", "k_v": "1/s", "k_q": "1/s²", "k_w": "1/s", "w_p": "rad/s",
              "v_max": "m/s", "a_max": "m/s²", "w_q": "rad/s", "rate_max": "rad/s",
-             "accel_max": "rad/s²"}  # fmt: skip
-    for f in (*fields(Gains), *fields(ReferenceParams)):
+             "accel_max": "rad/s²", "w_c": "rad/s"}  # fmt: skip
+    for f in (*fields(Gains), *fields(ReferenceParams), *fields(FilterParams)):
         out[f.name] = Parameter("control", f.name, unit=units.get(f.name, ""))
     out["zeta_pos"] = Parameter("control", "k_v", damping_of="k_p")
     out["zeta_att"] = Parameter("control", "k_w", damping_of="k_q")
@@ -276,7 +276,7 @@ def select_unknowns(declared: Sequence[Unknown], names: Sequence[str] | None) ->
 
 def _default_of(param: Parameter) -> object:
     if param.section == "control":
-        for cls in (Gains, ReferenceParams):
+        for cls in (Gains, ReferenceParams, FilterParams):
             for f in fields(cls):
                 if f.name == param.key:
                     return f.default
