@@ -180,7 +180,7 @@ def test_known_statistics_are_what_metrics_csv_holds() -> None:
 def test_control_table_is_read_and_checked(tmp_path: Path) -> None:
     from fahex_analysis.control import default_params
 
-    text = default_config_path().read_text()
+    text = ORACLE_VEHICLE.read_text()  # no [control] table of its own
     good = tmp_path / "good.toml"
     good.write_text(text + "\n[control]\nk_p = 25.0\nw_q = 10\n")
     params = default_params("indi", load_vehicle_config(good))
@@ -192,14 +192,18 @@ def test_control_table_is_read_and_checked(tmp_path: Path) -> None:
 
 
 def test_shipped_declaration_and_subsets() -> None:
+    shipped = cal.load_declaration(None, cal.default_declaration_path())
+    assert {"k_p", "zeta_pos", "k_q", "zeta_att", "w_c", "w_q", "cf_scale", "ctau_scale",
+            "com_offset_z", "inertia_scale", "motor_time_constant", "esc_delay_ms",
+            "vicon_latency_ms", "vibration_accel"} <= {u.name for u in shipped}  # fmt: skip
+    # The shipped vehicle is calibrated: its own declaration is the set it was fitted with.
     declared = cal.load_declaration(None)
     names = [u.name for u in declared]
-    assert {"k_p", "k_q", "w_q", "cf_scale", "ctau_scale", "com_offset_z", "inertia_scale",
-            "motor_time_constant", "esc_delay_ms", "vicon_latency_ms", "vibration_accel"} <= set(
-        names
-    )  # fmt: skip
+    assert "w_c" in names and "esc_delay_ms" not in names
+    by_name = {u.name: u for u in shipped}
+    assert all((u.low, u.high) == (by_name[u.name].low, by_name[u.name].high) for u in declared)
     raw = read_config_toml(default_config_path(), "x")
-    for u in declared:  # the shipped twin starts inside every bound
+    for u in shipped:  # the shipped twin lies inside every bound
         assert u.low <= cal.current_value(raw, u) <= u.high, u.name
     assert [u.name for u in cal.select_unknowns(declared, ["k_q", "k_p"])] == ["k_q", "k_p"]
     with pytest.raises(ConfigError, match="'kq' is not declared; declared: k_p"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,7 +42,9 @@ IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
 @pytest.fixture(scope="module")
 def config() -> VehicleConfig:
-    return load_vehicle_config()
+    # The controller equations are checked on a vehicle with the spec's assumed gains, reference
+    # and filter (the numbers below are theirs); the shipped one carries calibrated ones.
+    return load_vehicle_config(Path(__file__).parent / "golden" / "sim_oracle_vehicle.toml")
 
 
 def model_dynamics(q: Array, w: Array, u: Array, arrays: ModelArrays) -> tuple[Array, Array]:

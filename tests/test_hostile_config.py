@@ -11,9 +11,11 @@ from fahex_analysis.cli import sim as sim_cli
 from fahex_analysis.control.params import ControllerParams, FilterParams, Gains
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.sim.params import SimParams, load_sim_params
-from fahex_analysis.vehicle import control_model, default_config_path, load_vehicle_config
+from fahex_analysis.vehicle import control_model, load_vehicle_config
 
-SHIPPED = default_config_path().read_text(encoding="utf-8")
+# The variants edit a plain vehicle file: the twin before its calibration (the shipped one also
+# has [control], [sim] and [calibration] tables, which an appended table would repeat).
+SHIPPED = (Path(__file__).parent / "golden" / "sim_oracle_vehicle.toml").read_text(encoding="utf-8")
 
 
 def _variant(tmp_path: Path, *edits: tuple[str, str], extra: str = "") -> Path:

@@ -147,9 +147,10 @@ def test_refly_with_another_seed_stays_close(flown: Path, tmp_path: Path) -> Non
     outcome = refly_log(flown, tmp_path / "refly", seed=1, use_cache=False)
     comparison = compare_logs(flown, outcome.paths[0], use_cache=False)
     # Other noise streams and initial offsets: not the same flight. The metrics set by the
-    # physics (GEO's load offset, sag and pitch) stay within 15 %; dy (≈ 1.5 mm) and e_yaw are
-    # noise-level here and are not asserted.
-    for metric in ("dx", "dz", "e_roll", "e_pitch"):
+    # physics (GEO's load offset, sag and pitch) stay within 15 %; dy (≈ 1.5 mm), e_roll (the
+    # calibrated plant's CoM is 0.5 mm off laterally) and e_yaw are noise-level here and are not
+    # asserted.
+    for metric in ("dx", "dz", "e_pitch"):
         for statistic in ("mean", "peak"):
             ratio = comparison.pair(metric, statistic).ratio
             assert 0.85 <= ratio <= 1.15, (metric, statistic, ratio)

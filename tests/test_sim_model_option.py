@@ -29,6 +29,7 @@ def test_geo_with_the_true_model_has_no_hover_bias() -> None:
     # The shipped config's plant is the twin's truth: as the controllers' model it is exact.
     nominal_tilt, nominal_dz = _hover_bias(None)
     exact_tilt, exact_dz = _hover_bias(full_model(load_vehicle_config()))
-    assert nominal_tilt > 1.0 and nominal_dz < -0.05  # the bias GEO has with the nominal model
+    # The bias GEO has with the nominal model (shipped plant: ≈ 0.45° tilt, ≈ 0.24 m low).
+    assert nominal_tilt > 0.3 and nominal_dz < -0.1
     assert exact_tilt < 0.2 * nominal_tilt
     assert abs(exact_dz) < 0.2 * abs(nominal_dz)

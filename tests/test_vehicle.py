@@ -127,9 +127,9 @@ def test_plant_deviates_as_configured(config: VehicleConfig) -> None:
     ).T
     np.testing.assert_allclose(plant.f2, f2, rtol=1e-14, atol=1e-22)
     np.testing.assert_array_equal(plant.drag_coefficient, dev.drag_coefficient)
-    assert plant.motor_time_constant_s == 0.05
+    assert plant.motor_time_constant_s == config.motor_time_constant_s
     # Nominal hover input on the plant: the mean c_f deficit in lift (≈ 11 %) and a parasitic
-    # torque from the CoM offset and the c_f scatter (0.18 N m with the shipped plant).
+    # torque from the CoM offset and the c_f scatter (0.1–0.2 N m with the shipped plant).
     wrench = np.vstack((plant.f1, plant.f2)) @ hover_input(nominal)
     assert wrench[2] / (config.mass_kg * G) == pytest.approx(cf_scale.mean(), rel=1e-12)
     assert 0.05 < np.linalg.norm(wrench[3:5]) < 0.3

@@ -331,11 +331,10 @@ def changes_for(
                 elements[p.element] = float(v)
             out[slot] = elements
     for p, zeta in damping:
-        base = (p.section, p.damping_of)
-        stiffness = out.get(base, _raw_value(raw, p._replace(key=str(p.damping_of))))
-        out[(p.section, p.key)] = float(
-            f"{2.0 * zeta * math.sqrt(float(stiffness)):.{_SIGNIFICANT}g}"
-        )  # type: ignore[arg-type]
+        of = str(p.damping_of)
+        stiffness = out.get((p.section, of), _raw_value(raw, p._replace(key=of)))
+        gain = 2.0 * zeta * math.sqrt(float(stiffness))  # type: ignore[arg-type]
+        out[(p.section, p.key)] = float(f"{gain:.{_SIGNIFICANT}g}")
     return out
 
 
