@@ -57,12 +57,16 @@ def truth_of(drawn: DrawnPlant, nominal: VehicleConfig) -> dict[str, float]:
 
 
 def fly_and_identify(
-    seed: int, flights: list[list[str]], scale: float, known_inertia: bool
+    seed: int,
+    flights: list[list[str]],
+    scale: float,
+    known_inertia: bool,
+    config_path: Path | None = None,
 ) -> tuple[Identification, dict[str, float]] | str:
     """Plant ``seed``'s logs flown in the twin (GEO), identified against the nominal config;
     the stems of the diverged flights instead when GEO could not fly that plant."""
-    nominal = load_vehicle_config()
-    drawn = draw_plant(1000 + seed)
+    nominal = load_vehicle_config(config_path)
+    drawn = draw_plant(1000 + seed, config_path)
     logs, diverged = [], []
     for exp, cond in flights:
         spec = make_spec(exp, "geo", cond, 1, base_seed=seed, duration_scale=scale)
@@ -91,6 +95,12 @@ def main() -> int:
     parser.add_argument("--known-inertia", action="store_true")
     parser.add_argument("--verbose", action="store_true", help="every plant's table")
     parser.add_argument("--records", type=Path, help="CSV: one row per plant and parameter")
+    parser.add_argument(
+        "--config", type=Path, default=None,
+        help="vehicle TOML the plants are drawn around and whose controllers fly them (default: "
+        "the shipped one; the study of docs/identification.md flew the twin before its "
+        "calibration, tests/golden/sim_oracle_vehicle.toml)",
+    )  # fmt: skip
     args = parser.parse_args()
     flights = [e.split(":") for e in args.experiments.split(",")]
     errors: dict[str, list[float]] = {n: [] for n in PARAMETER_NAMES}
@@ -103,7 +113,9 @@ def main() -> int:
     seed, accepted = -1, 0
     while accepted < args.plants:
         seed += 1
-        flown = fly_and_identify(seed, flights, args.duration_scale, args.known_inertia)
+        flown = fly_and_identify(
+            seed, flights, args.duration_scale, args.known_inertia, args.config
+        )
         if isinstance(flown, str):
             rejected.append(seed)
             print(f"plant {seed}: GEO diverged ({flown}), redrawn", flush=True)
