@@ -73,6 +73,28 @@ def welch_interval(
     return (diff - q * se, diff + q * se, p)
 
 
+# Resample indices drawn per chunk of at most this many (2 MB of int64): a case of 1,000 runs
+# would otherwise hold 10,000 × 1,000 indices and their values at once (160 MB).
+_CHUNK_ELEMENTS = 1 << 18
+
+
+def _resampled_means(values: FloatArray, n_boot: int, rng: np.random.Generator) -> FloatArray:
+    """``values[rng.integers(0, n, size=(n_boot, n))].mean(axis=1)``, drawn in row chunks.
+
+    The draws are those of the one call: the generator fills element by element (two 32-bit
+    draws per 64-bit word for a range below 2³², a half-word left over only after an odd count),
+    so the chunks hold an even number of elements each (``tests/test_metrics.py``).
+    """
+    n = values.size
+    rows = max(2, _CHUNK_ELEMENTS // n)
+    rows -= rows % 2  # even rows × n: an even element count, whatever n
+    out = np.empty(n_boot)
+    for start in range(0, n_boot, rows):
+        stop = min(n_boot, start + rows)
+        out[start:stop] = values[rng.integers(0, n, size=(stop - start, n))].mean(axis=1)
+    return out
+
+
 def bootstrap_interval(
     indi: FloatArray,
     geo: FloatArray,
@@ -84,8 +106,8 @@ def bootstrap_interval(
     if indi.size < 2 or geo.size < 2:
         return (np.nan, np.nan)
     rng = np.random.default_rng(seed)
-    a = indi[rng.integers(0, indi.size, size=(n_boot, indi.size))].mean(axis=1)
-    b = geo[rng.integers(0, geo.size, size=(n_boot, geo.size))].mean(axis=1)
+    a = _resampled_means(indi, n_boot, rng)
+    b = _resampled_means(geo, n_boot, rng)
     alpha = 1.0 - confidence
     low, high = np.quantile(a - b, [alpha / 2.0, 1.0 - alpha / 2.0])
     return (float(low), float(high))

@@ -456,6 +456,23 @@ def test_geo_indi_comparison_matches_welch_by_hand() -> None:
     assert all(math.isnan(x) for x in welch_interval(i[:1], g))
 
 
+@pytest.mark.parametrize(("n_indi", "n_geo"), [(3, 3), (501, 499), (7, 4)])
+def test_bootstrap_in_chunks_draws_what_one_call_draws(
+    n_indi: int, n_geo: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Memory flat in the number of runs (issue 10): the resamples are drawn in chunks of rows,
+    and the interval is the one a single (n_boot × n) draw gives, bit for bit, odd n included."""
+    from fahex_analysis.metrics import compare
+
+    x, y = np.random.default_rng(3).normal(size=n_indi), np.random.default_rng(4).normal(size=n_geo)
+    rng = np.random.default_rng(0)
+    a = x[rng.integers(0, x.size, size=(10_000, x.size))].mean(axis=1)
+    b = y[rng.integers(0, y.size, size=(10_000, y.size))].mean(axis=1)
+    whole = tuple(float(v) for v in np.quantile(a - b, [0.025, 0.975]))
+    monkeypatch.setattr(compare, "_CHUNK_ELEMENTS", 1 << 10)  # chunks of two rows
+    assert bootstrap_interval(x, y, seed=0) == whole
+
+
 def test_duplicate_runs_rejected_and_windows_table() -> None:
     c = campaign({"geo": [0.1]})
     with pytest.raises(ConfigError, match="appears twice"):
