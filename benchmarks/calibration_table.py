@@ -12,22 +12,11 @@ campaign — and the share of cells within 1.5× and 2× (docs/simulator.md#ship
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import tomllib
 from pathlib import Path
 
-Key = tuple[str, str, str, str, str]
-
-
-def read_metrics(path: Path) -> dict[Key, float]:
-    with path.open(newline="", encoding="utf-8") as f:
-        return {
-            (r["experiment"], r["controller"], r["condition"], r["metric"], r["statistic"]): (
-                float(r["value"]) if r["value"] else math.nan
-            )
-            for r in csv.DictReader(f)
-        }
+from study_findings import read_metrics  # this folder's metrics.csv reader (run as a script)
 
 
 def share_within(ratios: list[float], factor: float) -> float:

@@ -11,6 +11,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from oracle_vehicle import ORACLE_VEHICLE
 
 from fahex_analysis.cli.calibrate import (
     LOSSES,
@@ -28,9 +29,7 @@ from fahex_analysis.vehicle import default_config_path, load_vehicle_config, rea
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALE = 0.05
-# The uncalibrated twin (its k_p = 16, c_f factor 0.8917 mean) as the base: a fixed vehicle,
-# whatever the shipped calibration is.
-ORACLE_VEHICLE = ROOT / "tests" / "golden" / "sim_oracle_vehicle.toml"
+# The uncalibrated twin (its k_p = 16, c_f factor 0.8917 mean) as the base: ORACLE_VEHICLE.
 TRUTH = {"k_p": 25.0, "cf_scale": 0.95}
 CELLS = (("dz", "mean"), ("dx", "mean"))  # GEO's hover sag ∝ (1 − c_f)/k_p; load offset ∝ 1/k_p
 BASE_EXTRA = """

@@ -9,12 +9,12 @@ force ``Rᵀ (p̈ + g e3)``, ESC = true rotor speed, controller at 500 Hz holdin
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 import pytest
 from numpy.typing import NDArray
+from oracle_vehicle import ORACLE_VEHICLE
 from scipy.optimize import fsolve
 
 from fahex_analysis.control import (
@@ -47,11 +47,9 @@ Array = NDArray[np.float64]
 E3 = np.array([0.0, 0.0, 1.0])
 SIM_DT = 1e-3  # s, RK4 step
 SUBSTEPS = 2  # plant steps per controller tick (controller at 500 Hz)
+# Flown on ORACLE_VEHICLE: the spec's assumed gains (a 4 rad/s position loop settles within
+# these 5 s; the calibrated 2.3 rad/s, ζ 1.75 one needs longer) on the assumed plant.
 DURATION_S = 5.0
-
-# The twin before its calibration: the spec's assumed gains (a 4 rad/s position loop settles
-# within this test's 5 s; the calibrated 2.3 rad/s, ζ 1.75 one needs longer) on the assumed plant.
-VEHICLE = Path(__file__).parent / "golden" / "sim_oracle_vehicle.toml"
 
 
 class PlantState(NamedTuple):
@@ -132,7 +130,7 @@ def fly(p0: Array, q0: Array) -> dict[ControllerKind, FlightResult]:
     Hover setpoint at the origin, level; start at rest at (p0, q0), rotors at the nominal hover
     speed, filters and reference initialised by ``controller_step(state=None)``.
     """
-    config = load_vehicle_config(VEHICLE)
+    config = load_vehicle_config(ORACLE_VEHICLE)
     plant = plant_model(config)
     kinds: tuple[ControllerKind, ControllerKind] = ("geo", "indi")
     params = {kind: default_params(kind, config) for kind in kinds}
@@ -233,7 +231,7 @@ def geo_equilibrium() -> tuple[Array, Array]:
     GEO has no integral action, so the plant mismatch (c_f deficit and scatter, CoM offset, c_τ)
     leaves this steady offset; INDI measures the mismatch away and settles at the setpoint.
     """
-    config = load_vehicle_config(VEHICLE)
+    config = load_vehicle_config(ORACLE_VEHICLE)
     model = control_model(config)
     plant = plant_model(config)
     gains = default_params("geo", config).gains
@@ -282,7 +280,7 @@ def test_recovers_and_holds_hover(flight: tuple[ControllerKind, FlightResult]) -
 
 def test_rotor_speeds_within_limits(flight: tuple[ControllerKind, FlightResult]) -> None:
     _, result = flight
-    config = load_vehicle_config(VEHICLE)
+    config = load_vehicle_config(ORACLE_VEHICLE)
     lo, hi = config.speed_min_rad_s, config.speed_max_rad_s
     assert np.all(result.w_cmd >= lo - 1e-9)
     assert np.all(result.w_cmd <= hi + 1e-9)

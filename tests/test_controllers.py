@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from numpy.typing import NDArray
+from oracle_vehicle import ORACLE_VEHICLE
 
 from fahex_analysis.control import (
     ControllerInputs,
@@ -44,7 +44,7 @@ IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 def config() -> VehicleConfig:
     # The controller equations are checked on a vehicle with the spec's assumed gains, reference
     # and filter (the numbers below are theirs); the shipped one carries calibrated ones.
-    return load_vehicle_config(Path(__file__).parent / "golden" / "sim_oracle_vehicle.toml")
+    return load_vehicle_config(ORACLE_VEHICLE)
 
 
 def model_dynamics(q: Array, w: Array, u: Array, arrays: ModelArrays) -> tuple[Array, Array]:

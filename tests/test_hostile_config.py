@@ -6,6 +6,7 @@ import re
 from pathlib import Path
 
 import pytest
+from oracle_vehicle import ORACLE_VEHICLE
 
 from fahex_analysis.cli import sim as sim_cli
 from fahex_analysis.control.params import ControllerParams, FilterParams, Gains
@@ -15,7 +16,7 @@ from fahex_analysis.vehicle import control_model, load_vehicle_config
 
 # The variants edit a plain vehicle file: the twin before its calibration (the shipped one also
 # has [control], [sim] and [calibration] tables, which an appended table would repeat).
-SHIPPED = (Path(__file__).parent / "golden" / "sim_oracle_vehicle.toml").read_text(encoding="utf-8")
+SHIPPED = ORACLE_VEHICLE.read_text(encoding="utf-8")
 
 
 def _variant(tmp_path: Path, *edits: tuple[str, str], extra: str = "") -> Path:

@@ -12,6 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+# The plants are drawn around the vehicle the identification was studied on
+# (docs/identification.md#study), whose own declaration is the shipped one (a calibrated config
+# declares only what it was fitted with).
+from oracle_vehicle import ORACLE_VEHICLE
+
 from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import FlightLog, Provenance
 from fahex_analysis.sim.calibrate import load_declaration
@@ -24,10 +29,6 @@ from fahex_analysis.vehicle import load_vehicle_config
 
 # Seeds of drawn plants GEO flies (at the declared bounds' edges some diverge; the study
 # benchmarks/identify_study.py redraws those).
-# The vehicle the identification was studied on (docs/identification.md#study): the twin before
-# its calibration, whose own declaration is the shipped one (a calibrated config declares only
-# what it was fitted with); the plants are drawn around it.
-VEHICLE = Path(__file__).parent / "golden" / "sim_oracle_vehicle.toml"
 SEED = 1003  # c_f ≈ 0.76 of nominal, CoM (19, 8, −27) mm, ESC 5 ms late: between two samples
 # A hover whose start (the initial attitude offset settling) hardly accelerates the attitude;
 # a livelier one (1005: 0.36 rad/s² RMS) identifies the inertia, and its intervals cover it.
@@ -48,14 +49,14 @@ def _log(result: SimResult) -> FlightLog:
 
 
 def test_drawn_plants_lie_within_the_declared_bounds() -> None:
-    nominal = load_vehicle_config(VEHICLE)
-    bounds = {u.name: (u.low, u.high) for u in load_declaration(VEHICLE)}
-    spread = load_spread(VEHICLE)
+    nominal = load_vehicle_config(ORACLE_VEHICLE)
+    bounds = {u.name: (u.low, u.high) for u in load_declaration(ORACLE_VEHICLE)}
+    spread = load_spread(ORACLE_VEHICLE)
     for seed in range(1000, 1010):
-        plant = draw_plant(seed, VEHICLE)
+        plant = draw_plant(seed, ORACLE_VEHICLE)
         dev = plant.config.plant
         assert dev != nominal.plant and plant == draw_plant(
-            seed, VEHICLE
+            seed, ORACLE_VEHICLE
         )  # not the default; seeded
         cf = np.asarray(dev.cf_scale)
         assert bounds["cf_scale"][0] <= cf.mean() <= bounds["cf_scale"][1]
@@ -84,7 +85,7 @@ def test_a_bad_spread_declaration_is_one_line(tmp_path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def flown() -> tuple[DrawnPlant, SimResult]:
-    truth = draw_plant(SEED, VEHICLE)
+    truth = draw_plant(SEED, ORACLE_VEHICLE)
     return truth, _fly(truth, "exp1", "nominal", 0.2)
 
 
@@ -92,13 +93,13 @@ def flown() -> tuple[DrawnPlant, SimResult]:
 def identified(flown: tuple[DrawnPlant, SimResult]):  # type: ignore[no-untyped-def]
     from fahex_analysis.replay.identify import identify
 
-    return identify([_log(flown[1])], load_vehicle_config(VEHICLE))
+    return identify([_log(flown[1])], load_vehicle_config(ORACLE_VEHICLE))
 
 
 def test_identifies_a_non_default_plant_within_tolerance(flown, identified) -> None:  # type: ignore[no-untyped-def]
     drawn, _ = flown
     truth = drawn.config
-    nominal = load_vehicle_config(VEHICLE)
+    nominal = load_vehicle_config(ORACLE_VEHICLE)
     cf_true = nominal.cf * np.asarray(truth.plant.cf_scale)
     for i in range(6):
         p = identified[f"cf_{i + 1}"]
@@ -142,9 +143,9 @@ def test_a_noise_free_flight_is_identified_exactly() -> None:
     np.gradient's attenuation (c_τ/c_f 2e-3), the rotor fit's start-up transient (τ 1 %)."""
     from fahex_analysis.replay.identify import identify
 
-    drawn = draw_plant(SEED, VEHICLE)
+    drawn = draw_plant(SEED, ORACLE_VEHICLE)
     quiet = dataclasses.replace(drawn, sim=dataclasses.replace(drawn.sim, **QUIET))
-    nominal = load_vehicle_config(VEHICLE)
+    nominal = load_vehicle_config(ORACLE_VEHICLE)
     dev = drawn.config.plant
     j_true = tuple(np.asarray(nominal.inertia_kg_m2) * np.asarray(dev.inertia_scale))
     given = dataclasses.replace(nominal, inertia_kg_m2=j_true)  # type: ignore[arg-type]
@@ -185,7 +186,7 @@ def test_known_inertia_identifies_ctau_over_cf(flown) -> None:  # type: ignore[n
 
     drawn, result = flown
     truth = drawn.config
-    nominal = load_vehicle_config(VEHICLE)
+    nominal = load_vehicle_config(ORACLE_VEHICLE)
     j_true = tuple(np.asarray(nominal.inertia_kg_m2) * np.asarray(truth.plant.inertia_scale))
     given = dataclasses.replace(nominal, inertia_kg_m2=j_true)  # type: ignore[arg-type]
     res = identify([_log(result)], given, known_inertia=True)
@@ -198,8 +199,8 @@ def test_known_inertia_identifies_ctau_over_cf(flown) -> None:  # type: ignore[n
 def test_hover_only_log_leaves_inertia_nominal() -> None:
     from fahex_analysis.replay.identify import identify
 
-    result = _fly(draw_plant(HOVER_SEED, VEHICLE), "exp4", "500hz", 0.1)
-    res = identify([_log(result)], load_vehicle_config(VEHICLE))
+    result = _fly(draw_plant(HOVER_SEED, ORACLE_VEHICLE), "exp4", "500hz", 0.1)
+    res = identify([_log(result)], load_vehicle_config(ORACLE_VEHICLE))
     for name in ("inertia_xx", "inertia_yy"):
         p = res[name]
         assert not p.identifiable, p.why
@@ -243,7 +244,7 @@ def test_cli_toml_flies_and_replays(flown, identified, tmp_path: Path, monkeypat
     assert block["parameters"]["drag_x"]["identifiable"] is False
     for name in ("identification.csv", "identification.tex", "index.html"):
         assert (tmp_path / "rep" / name).is_file()
-    assert config.plant.cf_scale != load_vehicle_config(VEHICLE).plant.cf_scale
+    assert config.plant.cf_scale != load_vehicle_config(ORACLE_VEHICLE).plant.cf_scale
     out = tmp_path / "replay"
     assert replay_main([str(log), "--model", str(vehicle), "--out", str(out), "--no-cache"]) == 0
     assert (out / "summary.json").is_file()

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from oracle_vehicle import ORACLE_VEHICLE
 
 from fahex_analysis.sim.params import load_sim_params
 from fahex_analysis.sim.runner import simulate_batch
@@ -25,9 +26,7 @@ from fahex_analysis.sim.scenario import make_spec
 from fahex_analysis.vehicle import load_vehicle_config
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "sim_speed_oracle.json"
-# The vehicle the numbers were recorded with (the twin before its calibration to the study,
-# docs/simulator.md#calibration): the oracle pins timing, not the shipped vehicle's values.
-VEHICLE = GOLDEN.with_name("sim_oracle_vehicle.toml")
+# Recorded with ORACLE_VEHICLE: the oracle pins timing, not the shipped vehicle's values.
 # (experiment, controller, condition, runs): the load, the gust, injected noise, a slow rate.
 CASES = {
     "exp2_indi": ("exp2", "indi", "nominal", (1,)),
@@ -52,7 +51,9 @@ RTOL = 1e-9
 def _samples(case: str) -> dict[str, Any]:
     experiment, controller, condition, runs = CASES[case]
     specs = [make_spec(experiment, controller, condition, r, duration_scale=SCALE) for r in runs]
-    results = simulate_batch(specs, load_vehicle_config(VEHICLE), load_sim_params(VEHICLE))
+    results = simulate_batch(
+        specs, load_vehicle_config(ORACLE_VEHICLE), load_sim_params(ORACLE_VEHICLE)
+    )
     out: dict[str, Any] = {}
     for res in results:
         for name, cols in TABLES.items():

@@ -58,13 +58,18 @@ SOFT_L1_SCALE = math.log(2.0)
 LIMIT_WEIGHT = 10.0
 
 
-def loss_of(residuals: NDArray[np.float64], loss: Loss) -> float:
-    """The objective: Σ r² (squared), or Σ 2c²(√(1 + (r/c)²) − 1) (soft_l1, c = ln 2), which
-    equals Σ r² for small r and grows as 2c|r| for large ones (scipy's soft_l1 loss)."""
+def _costs(residuals: NDArray[np.float64], loss: Loss) -> NDArray[np.float64]:
+    """Each residual's cost: r² (squared), or 2c²(√(1 + (r/c)²) − 1) (soft_l1, c = ln 2), which
+    is r² for small r and grows as 2c|r| for large ones (scipy's soft_l1 loss)."""
     if loss == "squared":
-        return float(np.sum(residuals**2))
+        return residuals**2
     c = SOFT_L1_SCALE
-    return float(np.sum(2 * c * c * (np.sqrt(1 + (residuals / c) ** 2) - 1)))
+    return 2 * c * c * (np.sqrt(1 + (residuals / c) ** 2) - 1)
+
+
+def loss_of(residuals: NDArray[np.float64], loss: Loss) -> float:
+    """The objective of these residuals: the sum of their costs."""
+    return float(np.sum(_costs(residuals, loss)))
 
 
 def weighted(residuals: Array, n_cells: int, loss: Loss) -> Array:
@@ -73,8 +78,7 @@ def weighted(residuals: Array, n_cells: int, loss: Loss) -> Array:
     a broken bound is never traded for cells."""
     cells, limits = residuals[:n_cells], residuals[n_cells:]
     if loss == "soft_l1":
-        c = SOFT_L1_SCALE
-        cells = np.sign(cells) * np.sqrt(2 * c * c * (np.sqrt(1 + (cells / c) ** 2) - 1))
+        cells = np.sign(cells) * np.sqrt(_costs(cells, loss))
     return np.concatenate([cells, LIMIT_WEIGHT * limits])
 
 
@@ -741,6 +745,19 @@ def _sig(x: float, digits: int) -> float:
     return float(f"{x:.{digits}g}")
 
 
+def _fit_row(fit: CellFit, target: tuple[str, float], verdict: tuple[str, object]) -> str:
+    """One inline-table line of the per-cell (or per-limit) table: the cell, its ``target``
+    (study value or bound), the twin's value at the start and after, the ``verdict``."""
+    c = fit.cell
+    row = {
+        "experiment": c.experiment, "controller": c.controller, "condition": c.condition,
+        "metric": c.metric, "statistic": c.statistic, target[0]: target[1],
+        "twin_start": float(f"{fit.twin_start:.6g}"), "twin": float(f"{fit.twin:.6g}"),
+        verdict[0]: verdict[1],
+    }  # fmt: skip
+    return f"  {toml_value(row)},"
+
+
 def calibration_block(result: CalibrationResult, targets: Targets, config_path: Path) -> str:
     """The ``[calibration]`` TOML block describing ``result`` (``toml`` not needed)."""
     times = [e.seconds for e in result.evaluations]
@@ -771,29 +788,21 @@ def calibration_block(result: CalibrationResult, targets: Targets, config_path: 
         f"duration_scale = {toml_value(result.duration_scale)}",
         f"seeds = {toml_value(dict(result.seeds))}",
         "cells = [",
+        *(
+            _fit_row(fit, ("study", fit.cell.value), ("ratio", float(f"{fit.ratio:.4g}")))
+            for fit in result.cells
+        ),
+        "]",
     ]
-    for fit in result.cells:
-        c = fit.cell
-        row = {
-            "experiment": c.experiment, "controller": c.controller, "condition": c.condition,
-            "metric": c.metric, "statistic": c.statistic, "study": c.value,
-            "twin_start": float(f"{fit.twin_start:.6g}"), "twin": float(f"{fit.twin:.6g}"),
-            "ratio": float(f"{fit.ratio:.4g}"),
-        }  # fmt: skip
-        lines.append(f"  {toml_value(row)},")
-    lines.append("]")
     if result.limits:
-        lines.append("limits = [")
-        for fit in result.limits:
-            c = fit.cell
-            row = {
-                "experiment": c.experiment, "controller": c.controller, "condition": c.condition,
-                "metric": c.metric, "statistic": c.statistic, "at_most": c.value,
-                "twin_start": float(f"{fit.twin_start:.6g}"), "twin": float(f"{fit.twin:.6g}"),
-                "holds": fit.holds,
-            }  # fmt: skip
-            lines.append(f"  {toml_value(row)},")
-        lines.append("]")
+        lines += [
+            "limits = [",
+            *(
+                _fit_row(fit, ("at_most", fit.cell.value), ("holds", fit.holds))
+                for fit in result.limits
+            ),
+            "]",
+        ]
     for u, v0, v in zip(result.unknowns, result.start, result.values, strict=True):
         lines += [
             "",
