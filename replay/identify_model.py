@@ -260,7 +260,8 @@ def vehicle_toml(config: VehicleConfig, result: Identification, sources: Sequenc
 
 
 def plant_toml(nominal_path: Path | None, vehicle_path: Path) -> str:
-    """TOML of the ``nominal_path`` config (controllers, [sim]) flying ``vehicle_path``'s plant."""
+    """TOML of the ``nominal_path`` config (its controllers: the model, the ``[control]`` gains,
+    reference and filter; its ``[sim]``) flying ``vehicle_path``'s plant."""
     from fahex_analysis.vehicle import default_config_path, load_vehicle_config, read_config_toml
 
     nominal = load_vehicle_config(nominal_path)
@@ -272,7 +273,8 @@ def plant_toml(nominal_path: Path | None, vehicle_path: Path) -> str:
     raw = read_config_toml(
         default_config_path() if nominal_path is None else nominal_path, "config"
     )
-    sim = raw.get("sim")
-    if isinstance(sim, dict) and sim:
-        lines += _table("sim", sim)
+    for name in ("control", "sim"):
+        table = raw.get(name)
+        if isinstance(table, dict) and table:
+            lines += _table(name, table)
     return "\n".join(lines)

@@ -21,6 +21,7 @@ from fahex_analysis.errors import ConfigError
 from fahex_analysis.flightlog import FlightLog, Provenance
 from fahex_analysis.sim.calibrate import load_declaration
 from fahex_analysis.sim.campaign import write_result
+from fahex_analysis.sim.params import load_sim_params
 from fahex_analysis.sim.plant_draw import DrawnPlant, draw_plant, load_spread
 from fahex_analysis.sim.records import SimResult
 from fahex_analysis.sim.runner import simulate_batch
@@ -272,3 +273,19 @@ def test_bad_input_is_one_line_exit_2(flown, tmp_path: Path, capsys) -> None:  #
         assert code == 2
         assert len(err) == 1 and f"'{missing}'" in err[0], err
     assert not (tmp_path / "v.toml").exists()
+
+
+def test_a_plant_is_flown_with_the_configs_controllers(tmp_path: Path) -> None:
+    """`--plant` (fahex-sim, refly): the plant of one file, the controllers of the config — its
+    [control] gains, reference and filter as well as its [sim] (the calibrated twin's gains, not
+    the defaults)."""
+    from fahex_analysis.replay.identify_model import plant_toml
+
+    path = tmp_path / "merged.toml"
+    path.write_text(plant_toml(None, ORACLE_VEHICLE), encoding="utf-8")
+    merged, shipped = load_vehicle_config(path), load_vehicle_config()
+    assert merged.control == shipped.control and dict(shipped.control)["k_q"] != 144.0
+    plant = load_vehicle_config(ORACLE_VEHICLE).plant
+    np.testing.assert_allclose(merged.plant.cf_scale, plant.cf_scale, rtol=1e-12)
+    assert merged.plant.com_offset_m == plant.com_offset_m
+    assert load_sim_params(path) == load_sim_params()
