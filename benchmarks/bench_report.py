@@ -105,8 +105,23 @@ def _install(stages: _Stages) -> None:
             stages.flush()  # workers exit without atexit: flush after every run
 
     pipeline._analyse_star = star  # type: ignore[assignment]
+    # The drawn runs' figure inputs are made on the same workers after the metrics.
+    real_drawn = getattr(pipeline, "_drawn_inputs", None)
+    if real_drawn is not None:
+
+        @functools.wraps(real_drawn)
+        def drawn(*args: Any, **kwargs: Any) -> Any:
+            try:
+                return real_drawn(*args, **kwargs)
+            finally:
+                stages.flush()
+
+        pipeline._drawn_inputs = drawn  # type: ignore[assignment]
     # With --figure-jobs > 1 the figures are saved in forked children (outputs._save_one),
-    # which also exit without atexit: flush their save times after every figure.
+    # which also exit without atexit: flush their save times after every figure. An older
+    # checkout (measured with --python) saves them in this process: nothing to wrap.
+    if not hasattr(outputs, "_save_one"):
+        return
     real_save_one = outputs._save_one
 
     @functools.wraps(real_save_one)

@@ -262,15 +262,20 @@ def analyse_flightlog(
     residual: ResidualSummary | None = None
     detected: list[Window] = []
     loads = gusts = None
-    detect = (run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off"))) or (
-        run.experiment == "exp3" and not _has_events(log, ("gust_on", "gust_off"))
+    find_loads = run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off"))
+    # Experiment 3's no-gust condition has no fan, hence no gust to find: its log is not
+    # replayed to search for one (docs/metrics.md#load-and-gust-windows).
+    find_gusts = (
+        run.experiment == "exp3"
+        and run.condition == "gust"
+        and not _has_events(log, ("gust_on", "gust_off"))
     )
     timings: dict[str, float] = {}
     skipped: list[SkippedOutput] = []
     start = time.perf_counter()
     wanted = ["residuals"] if residuals else []
-    if detect:
-        wanted.append(f"{'load' if run.experiment == 'exp2' else 'gust'} windows from replay")
+    if find_loads or find_gusts:
+        wanted.append(f"{'load' if find_loads else 'gust'} windows from replay")
     # The condition first: a cached log then reads the wide controller table only if replayed.
     blocker = replay_blocker(log) if wanted else None
     flown: ReplayResult | None = None
@@ -280,10 +285,10 @@ def analyse_flightlog(
         flown = replay(log, controller=run.controller)
         if residuals:
             residual = residual_report(flown, run.controller).summary()
-        if run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off")):
+        if find_loads:
             loads = detect_windows(disturbance_wrench(flown, calibrate=True), "load")
             detected = [Window("load", float(w.t_start), float(w.t_end)) for w in loads]
-        if run.experiment == "exp3" and not _has_events(log, ("gust_on", "gust_off")):
+        if find_gusts:
             gusts = detect_windows(disturbance_wrench(flown, calibrate=True), "gust")
             detected = [Window("gust", float(w.t_start), float(w.t_end)) for w in gusts]
     timings["replay"] = time.perf_counter() - start

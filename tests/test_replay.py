@@ -359,6 +359,32 @@ def test_nominal_waypoints_give_no_gust_window(gust_logs: dict[str, FlightLog]) 
     assert float(np.max(excess[wrench.t > 0.3])) < GUST_EDGE_N
 
 
+def test_report_searches_gust_windows_only_in_the_gust_condition(
+    gust_logs: dict[str, FlightLog], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The report replays an exp3 log for its gust windows only when the run had the fan."""
+    from fahex_analysis.report import pipeline
+
+    replayed: list[str] = []
+
+    def counting(log: FlightLog, **kw: object) -> object:
+        replayed.append(log.run.stem if log.run else "?")
+        return replay(log, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(pipeline, "replay", counting)
+    for stem in ("exp3_indi_nominal_run01", "exp3_geo_gust_run01"):
+        log = gust_logs[stem]
+        events = log.events
+        kept = events[~events.name.isin(["gust_on", "gust_off"])]
+        stripped = replace(log, tables={**log.tables, "events": kept})
+        analysis = pipeline.analyse_flightlog(stripped, {stem: "0"}, series=False)
+        if stem.endswith("gust_run01"):  # no gust events: found in the disturbance wrench
+            assert [w.label for w in analysis.detected] == ["gust", "gust"]
+        else:  # no fan, so nothing to find and no replay
+            assert analysis.detected == () and not analysis.skipped
+    assert replayed == ["exp3_geo_gust_run01"]
+
+
 def test_foreign_logs_fail_with_one_clear_line(tmp_path: Path) -> None:
     if not REALLOGS.is_dir():
         pytest.skip(f"{REALLOGS} is absent")

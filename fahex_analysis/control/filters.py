@@ -63,16 +63,18 @@ class DiscreteFilter:
         return b_val, b_der, den
 
     def filter_series(self, m: Array) -> tuple[Array, Array]:
-        """Filter a whole series along axis 0 from rest on m[0]; (T, ...) → (value, derivative)."""
-        # scipy.signal costs ~0.5–1 s to import (stats, optimize, interpolate): only where a
-        # whole series is filtered (replay), not for every importer of the controllers.
-        from scipy.signal import lfilter, lfilter_zi
+        """Filter a whole series along axis 0 from rest on m[0]; (T, ...) → (value, derivative).
 
-        b_val, b_der, den = self.transfer_functions()
-        # Steady state of lfilter's realisation for the constant input m[0]: the same system at
-        # rest on the first sample as x_{-1} = [m_0, 0], so the two agree for any later input.
-        zi_val = np.multiply.outer(lfilter_zi(b_val, den), m[0])
-        zi_der = np.multiply.outer(lfilter_zi(b_der, den), m[0])
-        value, _ = lfilter(b_val, den, m, axis=0, zi=zi_val)
-        deriv, _ = lfilter(b_der, den, m, axis=0, zi=zi_der)
-        return np.asarray(value, dtype=float), np.asarray(deriv, dtype=float)
+        The same recurrence, in the same order, as the flight code's per-tick filter (the
+        compiled ``kernels.filter_series_rows``), not scipy's lfilter: equal bits, and no
+        import of scipy.signal (~1 s: it loads scipy.stats, optimize, interpolate).
+        """
+        from fahex_analysis.control import kernels
+
+        series = np.asarray(m, dtype=np.float64)
+        if series.size == 0:
+            return series.copy(), series.copy()
+        flat = np.ascontiguousarray(series.reshape(series.shape[0], -1))
+        value, deriv = np.empty_like(flat), np.empty_like(flat)
+        kernels.filter_series_rows(flat, self.ad, self.bd, value, deriv)
+        return value.reshape(series.shape), deriv.reshape(series.shape)
