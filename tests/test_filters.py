@@ -128,3 +128,19 @@ def test_design_depends_on_sample_time() -> None:
     e = np.exp(-W_C * dt)
     expected = e * np.array([[1 + W_C * dt, dt], [-(W_C**2) * dt, 1 - W_C * dt]])
     np.testing.assert_allclose(slow.ad, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_series_filter_equals_the_flight_codes_tick_filter_bit_for_bit() -> None:
+    """The replay's whole-series filter and the simulator's per-tick kernel give equal bits."""
+    from fahex_analysis.control import kernels
+
+    filt = DiscreteFilter.design(W_C, ZETA_C, 1.0 / 500.0)
+    m = np.random.default_rng(3).normal(size=(400, 3)).cumsum(axis=0)
+    value, deriv = filt.filter_series(m)
+    prm = np.zeros(kernels.N_PRM)
+    prm[13:17], prm[17:19] = filt.ad.ravel(), filt.bd
+    for c in range(3):
+        state = np.array([m[0, c], 0.0])  # at rest on the first sample, as start_rows sets it
+        for k in range(len(m)):
+            kernels._filter_row(state, 0, m[k, c], prm)
+            assert value[k, c] == state[0] and deriv[k, c] == state[1]
