@@ -53,18 +53,71 @@ class Gather(StrEnum):
     FAILED = "failed"
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Field:
-    """One kept field of a fixed layout: where it sits in a payload, and its own column."""
+    """One kept field of a fixed layout: its place in the payload and in its block's rows."""
 
     name: str
     offset: int  # in the payload
     dtype: np.dtype[Any]  # the field's dtype (a subarray for fixed arrays, e.g. (6,) rpm)
-    store: npt.NDArray[np.void]  # (capacity,) items of the field's size: the column's bytes
+    within: int  # byte offset inside its block's row
 
-    def column(self, n: int) -> npt.NDArray[Any]:
-        """The first ``n`` values, typed (a view of ``store``, contiguous)."""
-        return self.store[:n].view(self.dtype.base).reshape((n, *self.dtype.shape))
+
+@dataclass
+class _Block:
+    """Adjacent kept fields of one element size, gathered together: one gather a message.
+
+    A gather walks the chunk group's records once per call, and the records (hundreds of bytes
+    apart, a group larger than the caches) cost more than the bytes copied: a ControllerState's
+    16 kept fields are 3 blocks, about a third less ingest time in the main thread. The fields
+    share an element size, so each stays aligned inside the block's rows.
+    """
+
+    offset: int  # of the first field, in the payload
+    width: int  # bytes per row
+    fields: list[_Field]
+    store: npt.NDArray[np.void]  # (capacity,) items of ``width`` bytes: the rows gathered
+
+    def column(self, f: _Field, n: int) -> npt.NDArray[Any]:
+        """Field ``f``'s first ``n`` values, typed (a view of ``store``)."""
+        if not self.width:  # an empty fixed array (float64[0]) has no bytes
+            return np.empty((n, *f.dtype.shape), f.dtype.base)
+        rows = self.store[:n].view(np.uint8).reshape(n, self.width)
+        cut = rows[:, f.within : f.within + f.dtype.itemsize]
+        return cut.view(f.dtype.base).reshape((n, *f.dtype.shape))
+
+    def grow(self, n: int, size: int) -> None:
+        """Room for ``size`` rows, the first ``n`` kept."""
+        grown = _rows(size, self.width)
+        grown[:n] = self.store[:n]
+        self.store = grown
+
+
+def _rows(count: int, width: int) -> npt.NDArray[np.void]:
+    """Room for ``count`` rows of ``width`` bytes, as the items a gather writes."""
+    return np.empty(count, np.dtype((np.void, width)))
+
+
+def _blocks(fields: list[tuple[str, int, np.dtype[Any]]], capacity: int) -> list[_Block]:
+    """The kept (name, payload offset, dtype) fields joined into ``_Block``s, in payload order."""
+    blocks: list[_Block] = []
+    for name, offset, dtype in sorted(fields, key=lambda f: f[1]):
+        last = blocks[-1] if blocks else None
+        if (
+            last is not None
+            and dtype.itemsize
+            and last.width
+            and last.offset + last.width == offset
+            and last.fields[0].dtype.base.itemsize == dtype.base.itemsize
+        ):
+            last.fields.append(_Field(name, offset, dtype, last.width))
+            last.width += dtype.itemsize
+        else:
+            field_ = _Field(name, offset, dtype, 0)
+            blocks.append(_Block(offset, dtype.itemsize, [field_], _rows(0, dtype.itemsize)))
+    for b in blocks:
+        b.store = _rows(capacity, b.width)
+    return blocks
 
 
 @dataclass
@@ -72,9 +125,10 @@ class Bulk:
     """One fixed-layout channel's decoded fields, preallocated and filled chunk by chunk.
 
     ``prefixes`` names the fields kept (None: all); ``capacity`` is the expected message count
-    (exact from the message indexes; the arrays grow if more arrive). Each kept field is a
-    contiguous column of its own: the later stages (cleaning, Arrow, Parquet) read columns,
-    and a column strided through records would be copied by each of them.
+    (exact from the message indexes; the arrays grow if more arrive). The kept fields are
+    gathered in blocks of adjacent fields (``_Block``), not whole records: a field's column is
+    a view strided through its block's rows, a few fields wide, as the tables' columns of a
+    vector field are strided through the vector anyway.
     """
 
     prefixes: tuple[str, ...] | None
@@ -82,7 +136,7 @@ class Bulk:
     layout: FixedLayout | None = None
     log_ns: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     n: int = 0
-    _fields: list[_Field] = field(default_factory=list)  # the kept fields, in payload order
+    _blocks: list[_Block] = field(default_factory=list)  # the kept fields, in payload order
 
     def add(
         self,
@@ -119,11 +173,11 @@ class Bulk:
         k, n = len(starts), self.n
         if n + k > len(self.log_ns):
             self._grow(max(n + k, 2 * len(self.log_ns)))
-        # One whole-item gather per field and chunk group: ~10 ns a message for an 8-byte
-        # field. (np.take would first copy the whole window view into a contiguous array.)
-        for f in self._fields:
-            if f.dtype.itemsize:  # an empty fixed array (float64[0]) has no bytes to copy
-                f.store[n : n + k] = windows(buf, f.dtype.itemsize)[starts + f.offset]
+        # One whole-item gather per block and chunk group: ~10 ns a message.
+        # (np.take would first copy the whole window view into a contiguous array.)
+        for b in self._blocks:
+            if b.width:  # an empty fixed array (float64[0]) has no bytes to copy
+                b.store[n : n + k] = windows(buf, b.width)[starts + b.offset]
         self.log_ns[n : n + k] = log_ns
         self.n = n + k
 
@@ -140,34 +194,25 @@ class Bulk:
         if not keep:
             keep = list(fields)
         capacity = max(self.capacity, k)
-        self._fields = [
-            _Field(name, fields[name][1], fields[name][0], _store(capacity, fields[name][0]))
-            for name in keep
-        ]
+        kept = [(name, fields[name][1], fields[name][0]) for name in keep]
+        self._blocks = _blocks(kept, capacity)
         self.log_ns = np.empty(capacity, dtype=np.int64)
 
     def _grow(self, size: int) -> None:
         """More rows than the indexes announced: every column to ``size`` rows."""
         n = self.n
-        for f in self._fields:
-            grown = _store(size, f.dtype)
-            grown[:n] = f.store[:n]
-            f.store = grown
+        for b in self._blocks:
+            b.grow(n, size)
         self.log_ns = np.concatenate([self.log_ns[:n], np.empty(size - n, np.int64)])
 
     def columns(self) -> dict[str, npt.NDArray[Any]]:
         """Field columns of the records gathered so far (views), constant strings included."""
         assert self.layout is not None
-        out = {f.name: f.column(self.n) for f in self._fields}
+        out = {f.name: b.column(f, self.n) for b in self._blocks for f in b.fields}
         for path, value in self.layout.strings:
             if self.prefixes is None or uses_field(self.prefixes, path):  # not frame ids
                 out[path] = np.full(self.n, value, dtype=object)
         return out
-
-
-def _store(rows: int, dtype: np.dtype[Any]) -> npt.NDArray[np.void]:
-    """Room for ``rows`` values of ``dtype``, as items of its size (what a gather writes)."""
-    return np.empty(rows, np.dtype((np.void, dtype.itemsize)))
 
 
 @dataclass

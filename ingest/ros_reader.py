@@ -387,13 +387,33 @@ def _decode_bulk(ch: Channel) -> dict[str, npt.NDArray[Any]] | None:
     return fields
 
 
+_TYPESTORES: dict[str, Any] = {}  # message definitions (repr) → their rosbags typestore
+_TYPESTORES_MAX = 32  # a log's definitions are untrusted: the cache stays small
+
+
+def _typestore(fielddefs: dict[str, Any]) -> Any:
+    """A rosbags typestore of ``fielddefs``, shared by the logs that declare the same ones.
+
+    rosbags compiles a deserializer per type on first use (~10 ms for the events topic); a
+    worker ingesting a campaign compiles it once instead of once per log.
+    """
+    key = repr(sorted(fielddefs.items()))
+    store = _TYPESTORES.get(key)
+    if store is None:
+        store = get_typestore(Stores.EMPTY)
+        store.register(fielddefs)
+        if len(_TYPESTORES) >= _TYPESTORES_MAX:
+            _TYPESTORES.pop(next(iter(_TYPESTORES)))  # the oldest
+        _TYPESTORES[key] = store
+    return store
+
+
 def _decode_each(
     ch: Channel, provenance: Provenance
 ) -> tuple[dict[str, npt.NDArray[Any]], npt.NDArray[np.bool_]]:
     """Field columns through rosbags, one message at a time; mask of the decodable messages."""
     assert ch.fielddefs is not None
-    store = get_typestore(Stores.EMPTY)
-    store.register(ch.fielddefs)
+    store = _typestore(ch.fielddefs)
     deserialize = store.deserialize_ros1 if ch.encoding == "ros1" else store.deserialize_cdr
     paths = _leaf_paths(ch.fielddefs, ch.typename)
     columns: dict[str, list[Any]] = {p: [] for p, _ in paths}
