@@ -182,3 +182,42 @@ def test_no_cache_ingest_records_the_file_hash(log: Path, tmp_path: Path) -> Non
     empty.write_bytes(b"")
     with pytest.raises(Exception, match="empty"):
         load_flightlog(empty, use_cache=False)
+
+
+def test_block_gather_equals_the_payload_by_payload_decode(
+    log: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Fields gathered in blocks of adjacent fields decode as each payload on its own does."""
+    from fahex_analysis.ingest import channels
+
+    fast = _read(log)
+    blocks: list[int] = []
+    original = channels._blocks
+
+    def counting(*args: object) -> list[object]:
+        made = original(*args)  # type: ignore[arg-type]
+        blocks.append(len(made))
+        return made  # type: ignore[return-value]
+
+    monkeypatch.setattr(channels, "_blocks", counting)
+    _read(log)
+    assert blocks and sum(blocks) < 0.5 * sum(len(c) for c in fast[0].values())
+
+    def refuse(*_: object) -> None:
+        raise NotFixedLayout("test: no bulk decode")
+
+    monkeypatch.setattr(channels.Bulk, "add", refuse)  # every channel decoded payload by payload
+    slow = _read(log)
+    assert slow[0].keys() == fast[0].keys()
+    for name in fast[0]:
+        pd.testing.assert_frame_equal(slow[0][name], fast[0][name])
+
+
+def test_typestores_are_shared_and_bounded() -> None:
+    defs = parse_schema("nav_msgs/msg/Odometry", schema_text("nav_msgs/msg/Odometry"))
+    assert rr._typestore(defs) is rr._typestore(
+        parse_schema("nav_msgs/msg/Odometry", schema_text("nav_msgs/msg/Odometry"))
+    )
+    for i in range(rr._TYPESTORES_MAX + 5):
+        rr._typestore({f"test_msgs/msg/T{i}": ([], [("x", (1, ("float64", 0)))])})
+    assert len(rr._TYPESTORES) == rr._TYPESTORES_MAX
