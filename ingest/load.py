@@ -332,18 +332,21 @@ def _parquet_reader(directory: Path) -> TableReader:
     """``read(name, columns)`` of the tables saved in ``directory`` (LazyTables' reader)."""
 
     def read(name: str, columns: Sequence[str] | None) -> pd.DataFrame:
-        import pandas as pd
+        import pyarrow.parquet as pq
 
         path = directory / f"{name}.parquet"
         try:
-            if columns is None:
-                return conform(name, pd.read_parquet(path, engine="pyarrow"))
-            import pyarrow.parquet as pq
-
-            have = set(pq.read_schema(path).names)
-            wanted = [c for c in columns if c in have]
+            # pyarrow's file reader, not pandas.read_parquet (the same frame, ~1 ms less a
+            # table: a cached campaign report reads three or four tables a run); one open
+            # file for the schema and the columns.
+            with pq.ParquetFile(path) as file:
+                wanted = None
+                if columns is not None:
+                    have = set(file.schema_arrow.names)
+                    wanted = [c for c in columns if c in have]
+                table = file.read(columns=wanted, use_pandas_metadata=True)
             # Declared dtypes on read-back: an empty table saved as float64 reads as declared.
-            return conform(name, pd.read_parquet(path, engine="pyarrow", columns=wanted))
+            return conform(name, table.to_pandas())
         except (OSError, ValueError) as exc:
             raise LogFormatError(
                 path, f"unreadable cached table ({exc}); delete {directory} or use --no-cache"

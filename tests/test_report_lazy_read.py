@@ -73,6 +73,24 @@ def test_saved_log_reads_tables_lazily_and_round_trips(tmp_path: Path) -> None:
         read_saved_flightlog(tmp_path / "run")
 
 
+def test_saved_tables_read_as_pandas_reads_them(logs: list[Path], tmp_path: Path) -> None:
+    """The cache's Parquet reader (pyarrow's file reader) gives pandas.read_parquet's frames."""
+    from fahex_analysis.ingest.load import _parquet_reader
+    from fahex_analysis.schema import conform
+
+    load_flightlog(logs[0], cache_dir=tmp_path)
+    (folder,) = {p.parent for p in tmp_path.rglob("pose.parquet")}
+    read = _parquet_reader(folder)
+    for path in sorted(folder.glob("*.parquet")):
+        names = list(pd.read_parquet(path).columns)
+        for columns in (None, names[:3], [], [names[-1], "absent"]):
+            got = read(path.stem, columns)
+            kept = None if columns is None else [c for c in columns if c in names]
+            pd.testing.assert_frame_equal(
+                got, conform(path.stem, pd.read_parquet(path, columns=kept))
+            )
+
+
 def test_cached_run_metrics_read_pose_setpoint_events_and_reference_columns(
     logs: list[Path], tmp_path: Path
 ) -> None:
