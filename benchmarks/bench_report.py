@@ -83,6 +83,9 @@ def _install(stages: _Stages) -> None:
     from fahex_analysis.report import figures, outputs, pipeline
 
     stages.wrap(pd, "read_parquet", "read")
+    import pyarrow.parquet as pq
+
+    stages.wrap(pq.ParquetFile, "read", "read")  # the cache's reader since issue 14
     stages.wrap(pipeline, "load_flightlog", "read")
     for name in ("error_signals", "run_metrics"):
         stages.wrap(pipeline, name, "metrics")
@@ -117,7 +120,7 @@ def _install(stages: _Stages) -> None:
                 stages.flush()
 
         pipeline._drawn_inputs = drawn  # type: ignore[assignment]
-    # With --figure-jobs > 1 the figures are saved in forked children (outputs._save_one),
+    # With --figure-jobs > 1 the figures are drawn and saved in forked children (_save_one),
     # which also exit without atexit: flush their save times after every figure. An older
     # checkout (measured with --python) saves them in this process: nothing to wrap.
     if not hasattr(outputs, "_save_one"):

@@ -12,6 +12,7 @@ OSError while writing becomes one ``OutputError`` line naming the path and the c
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import os
@@ -285,30 +286,37 @@ def _paper_figures(
     series: Mapping[Case, RunSeries],
     windows: Mapping[Case, Sequence[Window]],
     options: ReportOptions,
-) -> list[tuple[str, Figure, str]]:
+) -> list[tuple[str, Callable[[], Figure], str]]:
+    """(stem, how to draw it, caption) of each paper figure the series allow (not drawn yet)."""
     present = {case[0] for case in series}
-    out: list[tuple[str, Figure, str]] = []
+    out: list[tuple[str, Callable[[], Figure], str]] = []
     rule = " " + REPRESENTATIVE_RUN_RULE
     if "exp1" in present:
-        out.append(("fig1_exp1", figs.figure_exp1(series, windows), "fig1_exp1"))
+        out.append(("fig1_exp1", functools.partial(figs.figure_exp1, series, windows), "fig1_exp1"))
     if "exp2" in present:
-        out.append(("fig2_exp2", figs.figure_exp2(series, windows), "fig2_exp2"))
+        out.append(("fig2_exp2", functools.partial(figs.figure_exp2, series, windows), "fig2_exp2"))
     if "exp3" in present:
-        out.append(("fig3_exp3", figs.figure_exp3(series, windows), "fig3_exp3"))
+        out.append(("fig3_exp3", functools.partial(figs.figure_exp3, series, windows), "fig3_exp3"))
     cond = options.exp4_figure_condition
     if any(case[0] == "exp4" and case[2] == cond for case in series):
         stem = f"fig4_exp4_{cond.replace('.', 'p')}"  # no dots: graphicx reads them as extension
-        out.append((stem, figs.figure_exp4(series, condition=cond), "fig4_exp4_50hz"))
+        draw = functools.partial(figs.figure_exp4, series, condition=cond)
+        out.append((stem, draw, "fig4_exp4_50hz"))
     return [
         (
             stem,
-            fig,
+            draw,
             figs.FIGURE_CAPTIONS[key].replace("50 Hz", f"{cond.removesuffix('hz')} Hz")
             + rule
             + _runs_shown(series, stem.split("_")[1]),
         )
-        for stem, fig, key in out
+        for stem, draw, key in out
     ]
+
+
+def _drawn(fig: Figure) -> Figure:
+    """A figure drawn already (the replay figures), as a paper figure's drawing step."""
+    return fig
 
 
 def _write_figures(
@@ -328,39 +336,49 @@ def _write_figures(
         if any(name == stem for stem, _, _ in items):
             raise ConfigError(f"figure name {name!r} is already used by a paper figure")
         fig, caption = item if isinstance(item, ExtraFigure) else (item, name)
-        items.append((name, fig, caption))
-    saved = _save_all([(stem, fig) for stem, fig, _ in items], directory, options)
+        items.append((name, functools.partial(_drawn, fig), caption))
+    saved = _save_all([(stem, draw) for stem, draw, _ in items], directory, options)
     return [
-        _FigureOut(stem, caption, float(fig.get_size_inches()[0]), pdf, png)
-        for (stem, fig, caption), (pdf, png) in zip(items, saved, strict=True)
+        _FigureOut(stem, caption, width, pdf, png)
+        for (stem, _, caption), (width, pdf, png) in zip(items, saved, strict=True)
     ]
 
 
 # The figures a forked saver process inherits from the report process (set only around the fork).
-_TO_SAVE: list[tuple[str, Figure]] = []
+_TO_SAVE: list[tuple[str, Callable[[], Figure]]] = []
 
 
-def _save_one(index: int, directory: Path, dpi: int) -> tuple[Path, Path]:
-    stem, fig = _TO_SAVE[index]
-    return figs.save_figure(fig, directory, stem, dpi=dpi)
+def _draw_and_save(
+    stem: str, draw: Callable[[], Figure], directory: Path, dpi: int
+) -> tuple[float, Path, Path]:
+    """Draw one figure and save it: (width [in], pdf, png)."""
+    fig = draw()
+    pdf, png = figs.save_figure(fig, directory, stem, dpi=dpi)
+    return float(fig.get_size_inches()[0]), pdf, png
+
+
+def _save_one(index: int, directory: Path, dpi: int) -> tuple[float, Path, Path]:
+    stem, draw = _TO_SAVE[index]
+    return _draw_and_save(stem, draw, directory, dpi)
 
 
 def _save_all(
-    items: Sequence[tuple[str, Figure]], directory: Path, options: ReportOptions
-) -> list[tuple[Path, Path]]:
-    """``save_figure`` of every figure: in ``options.figure_jobs`` forked processes if > 1.
+    items: Sequence[tuple[str, Callable[[], Figure]]], directory: Path, options: ReportOptions
+) -> list[tuple[float, Path, Path]]:
+    """Draw and save every figure: in ``options.figure_jobs`` forked processes if > 1.
 
-    Saving (layout, text, font subsets, PNG and PDF encoding) is matplotlib's single-threaded
-    work of 1–3 s per figure; the figures are independent files, so forked children (which
-    inherit the drawn Figures, nothing is pickled) save them side by side. Each file is the one
-    a serial save writes (``tests/test_report_outputs.py``). Serial where ``fork`` is not the
+    Drawing (0.02–0.2 s) and saving (layout, text, font subsets, PNG and PDF encoding: 0.2–1 s)
+    are matplotlib's single-threaded work; the figures are independent files, so forked
+    children (which inherit the series and the drawn replay figures, nothing is pickled) draw
+    and save them side by side, and this process only waits. Each file is the one a serial
+    save writes (``tests/test_report_outputs.py``). Serial where ``fork`` is not the
     platform's safe default (macOS, Windows) or for one figure.
     """
     import sys
 
     jobs = min(options.figure_jobs, len(items))
     if jobs <= 1 or not sys.platform.startswith("linux"):
-        return [figs.save_figure(fig, directory, stem, dpi=options.png_dpi) for stem, fig in items]
+        return [_draw_and_save(stem, draw, directory, options.png_dpi) for stem, draw in items]
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
