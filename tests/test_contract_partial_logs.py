@@ -179,3 +179,17 @@ def test_real_logs_ingest_without_flags_and_report_says_what_it_cannot(
         in x
         for x in lines
     )
+    assert f"fahex-report: nothing to report: all {len(REAL_NAMES)} runs were skipped" in err
+
+
+def test_a_report_of_nothing_analysable_says_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Every log skipped: exit 2, each log's reason, then one line: nothing to report."""
+    bad = tmp_path / "exp2_geo_nominal_run01.mcap"
+    bad.write_bytes(b"not a flight log")
+    assert report_main([str(bad), "--out", str(tmp_path / "r"), "--quiet", "--no-cache"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1] == "fahex-report: nothing to report: the only run was skipped"
+    assert any(line.startswith("fahex-report: skipped: ") for line in err[:-1])
+    assert not (tmp_path / "r").exists()

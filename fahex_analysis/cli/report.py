@@ -244,9 +244,12 @@ def _report(
     )
     for failure in failures:
         print(f"{PROG}: skipped: {printable(failure.message)}", file=sys.stderr)
-    if failures and (args.strict or not analyses):
-        what = "all logs failed" if not analyses else "--strict"
-        raise CheckError(f"{len(failures)} of {len(failures) + len(analyses)} runs failed ({what})")
+    if failures and not analyses:  # each skipped log has said why, above
+        which = "the only run was" if len(failures) == 1 else f"all {len(failures)} runs were"
+        raise CheckError(f"nothing to report: {which} skipped")
+    if failures and args.strict:
+        total = len(failures) + len(analyses)
+        raise CheckError(f"{len(failures)} of {total} runs failed (--strict)")
     skipped = [{"files": [str(p) for p in f.paths], "problem": f.message} for f in failures]
     numbers = build_report(analyses, None)
     _print_skipped(numbers.skipped)
