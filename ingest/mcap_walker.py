@@ -64,6 +64,7 @@ _MESSAGE_HEAD = 31  # opcode, length, channel, sequence, log time, publish time
 _GROUP_BYTES = 16 << 20
 _READ_AHEAD = 2  # chunks at least inflated ahead of the one gathered (``_inflated_plan``)
 _INFLATERS = 2  # threads inflating them
+_AHEAD_GROUPS = 2  # groups' bytes inflated ahead of the gathering (``_inflated_plan``)
 
 
 def group_bytes_limit(file_size: int) -> int:
@@ -352,10 +353,9 @@ class McapWalker:
     def _inflated_plan(self) -> Iterator[tuple[ChunkPlan, bytes | Exception]]:
         """The plan's chunks, read and inflated (or the damage found), in file order.
 
-        ``_INFLATERS`` threads read and inflate up to a group's bytes (at least ``_READ_AHEAD``
-        chunks) ahead of the gathering: zstd, the CRC and the file read release the GIL, so
-        they run beside it.
-        Chunks holding only skipped channels are not read.
+        ``_INFLATERS`` threads read and inflate up to ``_AHEAD_GROUPS`` groups' bytes (at least
+        ``_READ_AHEAD`` chunks) ahead of the gathering: zstd, the CRC and the file read release
+        the GIL, so they run beside it. Chunks holding only skipped channels are not read.
         """
         todo = [
             plan
@@ -366,9 +366,11 @@ class McapWalker:
                 if c in self.out
             )
         ]
-        # About one group ahead: the next group inflates while this one is gathered. The sizes
-        # are the index's, untrusted: they only pace the threads (inflation has its own limits).
-        budget = max(group_bytes_limit(self.size), 1)
+        # Two groups ahead: the next groups inflate while this one is gathered (one was not
+        # enough: the gathering waited on ~20 chunks of a 60 s log, 2-4 ms each, ~6 % of the
+        # read). The sizes are the index's, untrusted: they only pace the threads (inflation
+        # has its own limits).
+        budget = max(group_bytes_limit(self.size), 1) * _AHEAD_GROUPS
         with ThreadPoolExecutor(max_workers=_INFLATERS, thread_name_prefix="mcap-inflate") as pool:
             ahead: deque[tuple[ChunkPlan, Future[bytes | Exception]]] = deque()
             pending = 0
