@@ -227,3 +227,22 @@ def test_figures_saved_side_by_side_equal_serial_saves(tmp_path: Path) -> None:
     assert len(serial.figures) >= 4
     for a, b in zip(serial.figures, parallel.figures, strict=True):
         assert a.read_bytes() == b.read_bytes(), a.name
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forked savers on Linux only")
+def test_a_figure_that_cannot_be_drawn_fails_the_report_with_its_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Drawn in a forked saver, a figure's error still reaches the report, its type kept (the
+    # CLI prints a FahexError as one line), and no report folder is left behind.
+    from fahex_analysis.errors import EmptyWindowError
+    from fahex_analysis.report import figures
+
+    def empty(*_: object, **__: object) -> None:
+        raise EmptyWindowError("exp4: no rows to plot")
+
+    monkeypatch.setattr(figures, "figure_exp4", empty)
+    options = dataclasses.replace(no_pdf(), figure_jobs=2)
+    with pytest.raises(EmptyWindowError, match="no rows to plot"):
+        write_report(tmp_path / "rep", options=options, **report_inputs())  # type: ignore[arg-type]
+    assert not (tmp_path / "rep").exists()
