@@ -221,3 +221,19 @@ def test_typestores_are_shared_and_bounded() -> None:
     for i in range(rr._TYPESTORES_MAX + 5):
         rr._typestore({f"test_msgs/msg/T{i}": ([], [("x", (1, ("float64", 0)))])})
     assert len(rr._TYPESTORES) == rr._TYPESTORES_MAX
+
+
+def test_block_columns_grow_past_the_indexed_count(
+    log: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """More messages than the indexes announced: every block grows and keeps what it held."""
+    fast = _read(log)
+    real = rr.Bulk
+
+    def small(prefixes: tuple[str, ...] | None, capacity: int) -> object:
+        return real(prefixes, 1)  # room for one message: every chunk group grows the blocks
+
+    monkeypatch.setattr(rr, "Bulk", small)
+    grown = _read(log)
+    for name in fast[0]:
+        pd.testing.assert_frame_equal(grown[0][name], fast[0][name])
