@@ -90,30 +90,13 @@ def checks() -> list[Check]:
                 f"exp1 {cond}: INDI e_pos < GEO",
             )
         )
-    out.append(
-        less(
-            cell("exp1", "geo", "nominal", "rise_roll"),
-            cell("exp1", "geo", "cf0.5", "rise_roll"),
-            2,
-            "exp1: GEO slower with 0.5 c_f (roll rise time grows)",
-        )
-    )
-    out.append(
-        less(
-            cell("exp1", "geo", "nominal", "e_lon"),
-            cell("exp1", "geo", "cf0.5", "e_lon"),
-            2,
-            "exp1: GEO less accurate with 0.5 c_f (e_lon grows)",
-        )
-    )
-    out.append(
-        less(
-            cell("exp1", "geo", "nominal", "dz"),
-            cell("exp1", "geo", "cf0.5", "dz"),
-            2,
-            "exp1: GEO's vertical offset grows with 0.5 c_f",
-        )
-    )
+    for metric, text in (
+        ("rise_roll", "exp1: GEO slower with 0.5 c_f (roll rise time grows)"),
+        ("e_lon", "exp1: GEO less accurate with 0.5 c_f (e_lon grows)"),
+        ("dz", "exp1: GEO's vertical offset grows with 0.5 c_f"),
+    ):
+        geo = (cell("exp1", "geo", "nominal", metric), cell("exp1", "geo", "cf0.5", metric))
+        out.append(less(*geo, 2, text))
     for metric in ("rise_roll", "e_lon"):
         out.append(
             Check(

@@ -118,6 +118,16 @@ class RunId:
         """The grouping key (experiment, controller, condition)."""
         return (self.experiment, self.controller, self.condition)
 
+    @property
+    def has_load(self) -> bool:
+        """The run carries experiment 2's suspended load (every run of that experiment)."""
+        return self.experiment == "exp2"
+
+    @property
+    def has_gust(self) -> bool:
+        """The fan blows (experiment 3's gust condition; its no-gust runs have no fan)."""
+        return self.experiment == "exp3" and self.condition == "gust"
+
     @classmethod
     def parse(cls, experiment: object, controller: object, condition: object, run: object) -> RunId:
         """A RunId from values read from a file (run as int or digits); RunIdentityError."""

@@ -55,10 +55,9 @@ class Gather(StrEnum):
 
 @dataclass(frozen=True)
 class _Field:
-    """One kept field of a fixed layout: its place in the payload and in its block's rows."""
+    """One kept field of a fixed layout: where it sits in its block's rows, and its type."""
 
     name: str
-    offset: int  # in the payload
     dtype: np.dtype[Any]  # the field's dtype (a subarray for fixed arrays, e.g. (6,) rpm)
     within: int  # byte offset inside its block's row
 
@@ -100,23 +99,19 @@ def _rows(count: int, width: int) -> npt.NDArray[np.void]:
 
 def _blocks(fields: list[tuple[str, int, np.dtype[Any]]], capacity: int) -> list[_Block]:
     """The kept (name, payload offset, dtype) fields joined into ``_Block``s, in payload order."""
-    blocks: list[_Block] = []
+    runs: list[tuple[int, list[_Field]]] = []  # (payload offset, fields) of each block
+    end = -1  # payload offset just past the last block (-1: none, or an empty field)
     for name, offset, dtype in sorted(fields, key=lambda f: f[1]):
-        last = blocks[-1] if blocks else None
-        if (
-            last is not None
-            and dtype.itemsize
-            and last.width
-            and last.offset + last.width == offset
-            and last.fields[0].dtype.base.itemsize == dtype.base.itemsize
-        ):
-            last.fields.append(_Field(name, offset, dtype, last.width))
-            last.width += dtype.itemsize
+        joins = bool(dtype.itemsize) and offset == end
+        if joins and runs[-1][1][0].dtype.base.itemsize == dtype.base.itemsize:
+            runs[-1][1].append(_Field(name, dtype, offset - runs[-1][0]))
         else:
-            field_ = _Field(name, offset, dtype, 0)
-            blocks.append(_Block(offset, dtype.itemsize, [field_], _rows(0, dtype.itemsize)))
-    for b in blocks:
-        b.store = _rows(capacity, b.width)
+            runs.append((offset, [_Field(name, dtype, 0)]))
+        end = offset + dtype.itemsize if dtype.itemsize else -1
+    blocks = []
+    for offset, members in runs:
+        width = members[-1].within + members[-1].dtype.itemsize
+        blocks.append(_Block(offset, width, members, _rows(capacity, width)))
     return blocks
 
 

@@ -262,14 +262,10 @@ def analyse_flightlog(
     residual: ResidualSummary | None = None
     detected: list[Window] = []
     loads = gusts = None
-    find_loads = run.experiment == "exp2" and not _has_events(log, ("load_on", "load_off"))
-    # Experiment 3's no-gust condition has no fan, hence no gust to find: its log is not
-    # replayed to search for one (docs/metrics.md#load-and-gust-windows).
-    find_gusts = (
-        run.experiment == "exp3"
-        and run.condition == "gust"
-        and not _has_events(log, ("gust_on", "gust_off"))
-    )
+    # Only a run with a load (a fan) is searched for one: experiment 3's no-gust runs have no
+    # fan and are not replayed for gusts (docs/metrics.md#load-and-gust-windows).
+    find_loads = run.has_load and not _has_events(log, ("load_on", "load_off"))
+    find_gusts = run.has_gust and not _has_events(log, ("gust_on", "gust_off"))
     timings: dict[str, float] = {}
     skipped: list[SkippedOutput] = []
     start = time.perf_counter()

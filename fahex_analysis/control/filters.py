@@ -53,7 +53,7 @@ class DiscreteFilter:
         return np.einsum("ij,...j->...i", self.ad, x_prev) + m[..., None] * self.bd
 
     def transfer_functions(self) -> tuple[Array, Array, Array]:
-        """(b_value, b_derivative, a): m → y and m → ẏ as polynomials in z⁻¹ (for lfilter)."""
+        """(b_value, b_derivative, a): m → y and m → ẏ as polynomials in z⁻¹ (the DC gains)."""
         a11, a12, a21, a22 = self.ad[0, 0], self.ad[0, 1], self.ad[1, 0], self.ad[1, 1]
         den = np.array([1.0, -(a11 + a22), a11 * a22 - a12 * a21])
         # adj(I − A_d z⁻¹) = I + z⁻¹ [[−a22, a12], [a21, −a11]]
@@ -76,5 +76,5 @@ class DiscreteFilter:
             return series.copy(), series.copy()
         flat = np.ascontiguousarray(series.reshape(series.shape[0], -1))
         value, deriv = np.empty_like(flat), np.empty_like(flat)
-        kernels.filter_series_rows(flat, self.ad, self.bd, value, deriv)
+        kernels.filter_series_rows(flat, kernels.filter_prm(self.ad, self.bd), value, deriv)
         return value.reshape(series.shape), deriv.reshape(series.shape)

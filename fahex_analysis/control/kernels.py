@@ -234,18 +234,24 @@ def _filter_row(xf: Array, base: int, m: float, prm: Array) -> None:
     xf[base + 1] = prm[15] * y + prm[16] * yd + m * prm[18]
 
 
+def filter_prm(ad: Array, bd: Array) -> Array:
+    """A ``PRM`` vector holding only the filter's A_d and B_d (what ``_filter_row`` reads)."""
+    prm = np.zeros(N_PRM)
+    prm[13:17], prm[17:19] = np.ravel(ad), bd
+    return prm
+
+
 @_jit
-def filter_series_rows(m: Array, ad: Array, bd: Array, value: Array, deriv: Array) -> None:
-    """The filter over ticks of every channel from rest on its first sample (``x_{-1} =
-    [m_0, 0]``): m (T, C) → value, deriv (T, C). The recurrence and its operation order are
-    ``_filter_row``'s, so a replay filters its log as the flight code filtered it, bit for bit."""
-    a00, a01, a10, a11, b0, b1 = ad[0, 0], ad[0, 1], ad[1, 0], ad[1, 1], bd[0], bd[1]
+def filter_series_rows(m: Array, prm: Array, value: Array, deriv: Array) -> None:
+    """``_filter_row`` over the ticks of every channel from rest on its first sample (``x_{-1} =
+    [m_0, 0]``): m (T, C) → value, deriv (T, C). The flight code's own step, so a replay filters
+    its log as the flight code filtered it, bit for bit."""
+    xf = np.empty(2)
     for c in range(m.shape[1]):
-        y, yd = m[0, c], 0.0
+        xf[0], xf[1] = m[0, c], 0.0
         for k in range(m.shape[0]):
-            x = m[k, c]
-            y, yd = a00 * y + a01 * yd + x * b0, a10 * y + a11 * yd + x * b1
-            value[k, c], deriv[k, c] = y, yd
+            _filter_row(xf, 0, m[k, c], prm)
+            value[k, c], deriv[k, c] = xf[0], xf[1]
 
 
 # -- batch kernels -----------------------------------------------------------------------------

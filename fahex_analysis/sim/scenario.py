@@ -50,11 +50,11 @@ class RunSpec:
 
     @property
     def gust(self) -> bool:
-        return self.run.experiment == "exp3" and self.run.condition == "gust"
+        return self.run.has_gust
 
     @property
     def has_load(self) -> bool:
-        return self.run.experiment == "exp2"
+        return self.run.has_load
 
 
 def run_seed(base_seed: int, run: RunId) -> int:
